@@ -507,7 +507,10 @@ def markdown(report: dict) -> str:
             lines.append(f"| {sc['seed']} | {sc['ref_colliding']} / {sc['configs']} | {sc['ref_start_distance_m']:.4f} | "
                          f"{'none' if sc['ref_static_obstacle_distance_m'] is None else format(sc['ref_static_obstacle_distance_m'], '.4f')} | " + " | ".join(cells) + " |")
     lines.append("")
-    return "\n".join(lines)
+    text = "\n".join(lines)
+    if not report["conservativeness"]:  # --skip-conservativeness: throughput only
+        text = text[: text.index("## Conservativeness")]
+    return text
 
 
 def main(argv=None) -> int:
@@ -521,6 +524,8 @@ def main(argv=None) -> int:
     p.add_argument("--batches", default="1,32,256,4096")
     p.add_argument("--min-time", type=float, default=1.0, help="seconds of timed calls per measurement")
     p.add_argument("--skip-throughput", action="store_true")
+    p.add_argument("--skip-conservativeness", action="store_true",
+                   help="throughput only (no comparison with C MuJoCo)")
     p.add_argument("--tag", default="", help="suffix of the output file names (collision_<device><tag>.json)")
     args = p.parse_args(argv)
     robots = [r for r in args.robots.split(",") if r]
@@ -540,11 +545,14 @@ def main(argv=None) -> int:
     }
     print(f"device {dev.device_kind} ({dev.platform}); jax {report['versions']['jax']}, mujoco {report['versions']['mujoco']}, "
           f"mjx {report['versions']['mujoco-mjx']}", flush=True)
-    print("(b) conservativeness", flush=True)
-    n_edges = args.n if args.edges is None else args.edges
-    report["settings"].update(edges_per_robot=n_edges, edge_resolution_rad=EDGE_RESOLUTION,
-                              oracle_edge_resolution_rad=ORACLE_RESOLUTION, extend_rad=[EXTEND_MAX, EXTEND_STEP], edge_span_rad=[EDGE_SPAN_MIN, EDGE_SPAN_MAX])
-    report["conservativeness"] = conservativeness(robots, backends, args.n, args.scenes, n_edges)
+    report["conservativeness"] = []
+    if not args.skip_conservativeness:
+        print("(b) conservativeness", flush=True)
+        n_edges = args.n if args.edges is None else args.edges
+        report["settings"].update(edges_per_robot=n_edges, edge_resolution_rad=EDGE_RESOLUTION,
+                                  oracle_edge_resolution_rad=ORACLE_RESOLUTION, extend_rad=[EXTEND_MAX, EXTEND_STEP],
+                                  edge_span_rad=[EDGE_SPAN_MIN, EDGE_SPAN_MAX])
+        report["conservativeness"] = conservativeness(robots, backends, args.n, args.scenes, n_edges)
     report["throughput"] = []
     if not args.skip_throughput:
         print("(a) throughput", flush=True)

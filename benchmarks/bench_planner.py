@@ -1,7 +1,7 @@
 """Planner benchmark: time per problem and iterations per second.
 
     python benchmarks/bench_planner.py [--robots panda,ur5e,fetch] [--sizes 480,240] [--batches 1,8,32]
-                                       [--iterations 200] [--models DIR]
+                                       [--iterations 200] [--models DIR] [--compositor xla|pallas]
 
 Problems are demo-style: a generated scene, a goal about 1 rad from the start
 with a collision-free straight segment (C MuJoCo, meshes), its MuJoCo image.
@@ -29,6 +29,7 @@ from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, st
 from vrrt_jax.demo import sample_goal
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, plan
 from vrrt_jax.render import checkpoint
+from vrrt_jax.render.objective import PLANNING_RASTER
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.robots import get_robot
 from vrrt_jax.scene import generate_scene
@@ -56,13 +57,17 @@ def main(argv=None):
     p.add_argument("--models", help="folder with <robot>.npz (default: shipped models)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     p.add_argument("--capacity", type=int, default=8192, help="tree capacity (nodes)")
+    p.add_argument("--compositor", choices=("xla", "pallas"), default="xla",
+                   help="the rasterizer's compositor (RasterConfig.compositor) in the planner")
     p.add_argument("--time-limit", type=float, default=float("inf"),
                    help="seconds; no new measurement starts after this (results so far are written)")
     args = p.parse_args(argv)
     config = PlannerConfig(capacity=args.capacity, batch_size=32, history_length=1024)
     rows, results = [], []
     t_start = time.perf_counter()
-    meta = stamp({"config": dataclasses.asdict(config), "fixed_iterations": args.iterations})
+    raster = dataclasses.replace(PLANNING_RASTER, compositor=args.compositor)
+    meta = stamp({"config": dataclasses.asdict(config), "fixed_iterations": args.iterations,
+                  "raster": dataclasses.asdict(raster)})
 
     def write():  # after every measurement, so a run cut short keeps what it measured
         md = ("# Planner speed\n\n" + markdown_stamp(meta) + "\nFixed iteration count (stop rule off), "
@@ -73,7 +78,7 @@ def main(argv=None):
                       f"{r['mean_joint_error']:.3f}"] for r in results if r.get("stop_rule")]
         md += "\nWith the paper's stop rule (one problem):\n\n" + markdown_table(
             ["robot", "size", "iterations", "stop", "s", "mean joint error (rad)"], stop_rows)
-        write_results(os.path.join(args.out, f"planner_{device_name()}"), {**meta, "results": results}, md)
+        write_results(os.path.join(args.out, f"planner_{device_name()}{'' if args.compositor == 'xla' else '_' + args.compositor}"), {**meta, "results": results}, md)
         return md
 
     def out_of_time():
@@ -83,7 +88,7 @@ def main(argv=None):
         robot = get_robot(name)
         rg = checkpoint.load(os.path.join(args.models, f"{name}.npz"), robot)[0] if args.models else None
         for size in [int(s) for s in args.sizes.split(",")]:
-            planner = Planner(robot, rg, size=size, config=config)
+            planner = Planner(robot, rg, size=size, config=config, raster=raster)
             batches = [int(b) for b in args.batches.split(",")]
             problems, goals = make_problems(robot, planner, max(batches), size)
             fixed = PlannerParams(max_iterations=args.iterations, stop_tolerance=-1.0)

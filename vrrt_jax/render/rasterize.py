@@ -566,6 +566,67 @@ def _check_inputs(gaussians: Gaussians, camera: Camera, background) -> None:
         raise ValueError(f"background: expected [3] or [{camera.height}, {camera.width}, 3], got {list(bg)}")
 
 
+class TileInputs(NamedTuple):
+    """What compositing needs, from ``prepare_tiles`` (the stage before it).
+
+    Attributes:
+      feats: [A, budget, 10] per-tile front-to-back Gaussian rows (centre,
+        conic, opacity, colour, depth) of the A composited tiles.
+      counts: [A] int32 valid rows of each tile.
+      pix: [A, tile_size^2, 2] pixel centres of those tiles.
+      active: [A] int32 tile indices into the full row-major tile grid.
+      overflow: [] int32 hits dropped by a static budget.
+    """
+
+    feats: jax.Array
+    counts: jax.Array
+    pix: jax.Array
+    active: jax.Array
+    overflow: jax.Array
+
+
+def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = RasterConfig()) -> TileInputs:
+    """Project, bin and gather: everything of ``rasterize`` before compositing."""
+    W, H = camera.width, camera.height
+    dtype = jnp.result_type(gaussians.means.dtype, jnp.float32)
+    ts = config.tile_size
+    tiles_x, tiles_y = math.ceil(W / ts), math.ceil(H / ts)
+
+    proj = project_gaussians(gaussians, camera, config)
+    ids, counts, overflow = _bin_gaussians(proj, config, tiles_x, tiles_y)
+
+    table = jnp.concatenate(
+        [
+            proj.means2d,
+            proj.conics,
+            gaussians.opacities.astype(dtype)[:, None],
+            gaussians.colors.astype(dtype),
+            proj.depths[:, None],
+        ],
+        axis=-1,
+    )
+    # Padding slots gather arbitrary rows (masked by ``counts``); zero culled
+    # rows so no garbage from them enters the compositing arithmetic.
+    table = jnp.where(proj.valid[:, None], table, 0.0)
+    pix = jnp.asarray(_tile_pixel_centres(tiles_x, tiles_y, ts), dtype)
+    num_tiles = tiles_x * tiles_y
+    num_active = min(num_tiles, math.ceil(config.active_tile_fraction * num_tiles))
+    if num_active < num_tiles:
+        _, active = lax.top_k(counts, num_active)  # the busiest tiles
+        overflow = overflow + jnp.sum(counts) - jnp.sum(counts[active])
+        return TileInputs(table[ids[active]], counts[active], pix[active], active.astype(jnp.int32), overflow)
+    return TileInputs(table[ids], counts, pix, jnp.arange(num_tiles, dtype=jnp.int32), overflow)
+
+
+def compositor(config: RasterConfig):
+    """The compositing function ``(config, feats, counts, pix) -> (rgb, depth, T)`` per tile."""
+    if config.compositor == "pallas":
+        from vrrt_jax.render import pallas_composite  # Pallas imports only when asked for
+
+        return pallas_composite.composite
+    return _composite_custom if config.custom_vjp else _composite_autodiff
+
+
 def rasterize(
     gaussians: Gaussians,
     camera: Camera,
@@ -594,42 +655,14 @@ def rasterize(
 
     ts = config.tile_size
     tiles_x, tiles_y = math.ceil(W / ts), math.ceil(H / ts)
-
-    proj = project_gaussians(gaussians, camera, config)
-    ids, counts, overflow = _bin_gaussians(proj, config, tiles_x, tiles_y)
-
-    table = jnp.concatenate(
-        [
-            proj.means2d,
-            proj.conics,
-            gaussians.opacities.astype(dtype)[:, None],
-            gaussians.colors.astype(dtype),
-            proj.depths[:, None],
-        ],
-        axis=-1,
-    )
-    # Padding slots gather arbitrary rows (masked by ``counts``); zero culled
-    # rows so no garbage from them enters the compositing arithmetic.
-    table = jnp.where(proj.valid[:, None], table, 0.0)
-    pix = jnp.asarray(_tile_pixel_centres(tiles_x, tiles_y, ts), dtype)
-    if config.compositor == "pallas":
-        from vrrt_jax.render import pallas_composite  # Pallas imports only when asked for
-
-        composite = pallas_composite.composite
-    else:
-        composite = _composite_custom if config.custom_vjp else _composite_autodiff
     num_tiles = tiles_x * tiles_y
-    num_active = min(num_tiles, math.ceil(config.active_tile_fraction * num_tiles))
-    if num_active < num_tiles:
-        _, active = lax.top_k(counts, num_active)  # the busiest tiles
-        overflow = overflow + jnp.sum(counts) - jnp.sum(counts[active])
-        rgb_a, depth_a, T_a = composite(config, table[ids[active]], counts[active], pix[active])
+    tiles = prepare_tiles(gaussians, camera, config)
+    rgb, depth, T = compositor(config)(config, tiles.feats, tiles.counts, tiles.pix)
+    if tiles.active.shape[0] < num_tiles:  # scatter the composited tiles into the grid
         P = ts * ts
-        rgb = jnp.zeros((num_tiles, P, 3), dtype).at[active].set(rgb_a)
-        depth = jnp.zeros((num_tiles, P), dtype).at[active].set(depth_a)
-        T = jnp.ones((num_tiles, P), dtype).at[active].set(T_a)
-    else:
-        rgb, depth, T = composite(config, table[ids], counts, pix)  # feats [num_tiles, budget, F]
+        rgb = jnp.zeros((num_tiles, P, 3), dtype).at[tiles.active].set(rgb)
+        depth = jnp.zeros((num_tiles, P), dtype).at[tiles.active].set(depth)
+        T = jnp.ones((num_tiles, P), dtype).at[tiles.active].set(T)
 
     def to_image(x):  # [num_tiles, ts*ts, ...] -> [H, W, ...]
         x = x.reshape(tiles_y, tiles_x, ts, ts, *x.shape[2:])
@@ -644,5 +677,5 @@ def rasterize(
         rgb=rgb + T[..., None] * background,
         alpha=alpha,
         depth=depth,
-        overflow=overflow,
+        overflow=tiles.overflow,
     )
