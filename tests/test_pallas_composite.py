@@ -16,9 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental import enable_x64
 
-from test_rasterize import layered_scene, make_camera, random_scene
+from test_rasterize import enable_x64, layered_scene, make_camera, random_scene
 from vrrt_jax.render import pallas_composite
 from vrrt_jax.render.rasterize import (
     Gaussians,

@@ -12,6 +12,7 @@ independently of the module (``xp`` is numpy or jax.numpy).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 
@@ -19,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental import enable_x64
 
 from vrrt_jax.camera import Camera, look_at, project
 from vrrt_jax.render.rasterize import (
@@ -32,6 +32,17 @@ from vrrt_jax.render.rasterize import (
 
 W, H = 40, 36  # not multiples of 16
 CFG = RasterConfig()
+
+
+@contextlib.contextmanager
+def enable_x64():
+    """float64 inside the block (jax.experimental.enable_x64 is gone from newer JAX)."""
+    before = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_x64", before)
 
 
 @functools.lru_cache(maxsize=None)
