@@ -9,12 +9,12 @@ mkdir -p "$out"
 timeout ${COLLISION_S:-230} python benchmarks/bench_collision.py --skip-conservativeness --batches 256,4096 \
   --min-time 0.5 --out "$out" --tag _throughput > "$out/collision.log" 2>&1 &
 coll=$!
-timeout ${PROBE_S:-300} python benchmarks/pallas_probe.py --timeout 70 2>&1 | tee "$out/probe.log"
+timeout ${PROBE_S:-330} python benchmarks/pallas_probe.py --timeout 45 2>&1 | tee "$out/probe.log"
 wait $coll; grep -v Warning "$out/collision.log" | tail -9
 if grep -q "backward_default: ok" "$out/probe.log"; then
-  timeout ${PALLAS_TEST_S:-150} python -m pytest -q -o addopts="" -p no:cacheprovider tests/test_pallas_composite.py \
+  timeout ${PALLAS_TEST_S:-120} python -m pytest -q -o addopts="" -p no:cacheprovider tests/test_pallas_composite.py \
     > "$out/pallas_tests.log" 2>&1
   echo "pallas tests: rc $?"; tail -4 "$out/pallas_tests.log"
 fi
-timeout ${PLANNER_S:-200} python benchmarks/bench_planner.py --sizes 240 --batches 1,8,32 --iterations 20 \
-  --time-limit ${PLANNER_LIMIT_S:-120} --out "$out" 2>&1 | grep -v Warning | tail -14
+timeout ${PLANNER_S:-130} python benchmarks/bench_planner.py --sizes 240 --batches 1,8,32 --iterations 20 \
+  --time-limit ${PLANNER_LIMIT_S:-80} --out "$out" 2>&1 | grep -v Warning | tail -14

@@ -23,7 +23,7 @@ import sys
 import time
 
 CASES = ("scalar_loads_f10", "scalar_loads_f16", "bool_carry", "forward_small", "backward_small",
-         "forward_default", "backward_default")
+         "forward_default", "backward_default", "forward_vmap", "backward_vmap", "rasterize_grad_vmap")
 
 
 def _minimal(case: str):
@@ -90,6 +90,8 @@ def _real(case: str):
     from vrrt_jax.render import pallas_composite as pc
     from vrrt_jax.render.rasterize import RasterConfig, _tile_pixel_centres
 
+    if case == "rasterize_grad_vmap":
+        return _rasterize_grad()
     cfg = (RasterConfig(chunk_size=8, max_gaussians_per_tile=32) if case.endswith("small") else RasterConfig())
     cfg = RasterConfig(**{**cfg.__dict__, "compositor": "pallas"})
     T, B, ts = 8, cfg.max_gaussians_per_tile, cfg.tile_size
@@ -109,16 +111,51 @@ def _real(case: str):
     counts = np.minimum(rng.integers(0, B + 1, T), B).astype(np.int32)
     counts[0], counts[1] = 0, B
     ft, cn, pt = pc._prepare(cfg, jnp.asarray(feats), jnp.asarray(counts), jnp.asarray(pix))
+    # "_vmap": a batch of 2 problems through jax.vmap (pallas_call's batching rule adds a grid axis).
+    wrap = (lambda f: jax.vmap(f)) if case.endswith("vmap") else (lambda f: f)
+    batch = (lambda *a: tuple(jnp.stack([x, x[::-1]]) for x in a)) if case.endswith("vmap") else (lambda *a: a)
+    ft, cn, pt = batch(ft, cn, pt)
     if case.startswith("forward"):
-        out = jax.jit(lambda *a: pc._forward(cfg, *a, interpret=False))(ft, cn, pt)
-        ref = jax.jit(lambda *a: pc._forward(cfg, *a, interpret=True))(ft, cn, pt)
+        out = jax.jit(wrap(lambda *a: pc._forward(cfg, *a, interpret=False)))(ft, cn, pt)
+        ref = jax.jit(wrap(lambda *a: pc._forward(cfg, *a, interpret=True)))(ft, cn, pt)
     else:
-        trans, stop = jax.jit(lambda *a: pc._forward(cfg, *a, interpret=True))(ft, cn, pt)[2:]
-        g = [jnp.asarray(rng.normal(size=s), jnp.float32) for s in ((T, 3, P), (T, P), (T, P))]
-        out = jax.jit(lambda *a: pc._backward(cfg, *a, interpret=False))(ft, cn, pt, trans, stop, *g)
-        ref = jax.jit(lambda *a: pc._backward(cfg, *a, interpret=True))(ft, cn, pt, trans, stop, *g)
+        trans, stop = jax.jit(wrap(lambda *a: pc._forward(cfg, *a, interpret=True)))(ft, cn, pt)[2:]
+        g = [jnp.asarray(rng.normal(size=trans.shape[:-1] + s), jnp.float32) for s in ((3, P), (P,), (P,))]
+        out = jax.jit(wrap(lambda *a: pc._backward(cfg, *a, interpret=False)))(ft, cn, pt, trans, stop, *g)
+        ref = jax.jit(wrap(lambda *a: pc._backward(cfg, *a, interpret=True)))(ft, cn, pt, trans, stop, *g)
     out, ref = jax.tree.leaves(out), jax.tree.leaves(ref)
     return max(float(jnp.max(jnp.abs(a.astype(jnp.float32) - b.astype(jnp.float32)))) for a, b in zip(out, ref))
+
+
+def _rasterize_grad():
+    """Loss and gradient of the shipped Panda model, batch of 4 at 96², Pallas vs the XLA compositor."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from vrrt_jax.kinematics import make_kinematics
+    from vrrt_jax.models import load_shipped
+    from vrrt_jax.render.gaussians import render_q
+    from vrrt_jax.render.objective import PLANNING_RASTER
+    from vrrt_jax.robots import get_robot
+
+    robot = get_robot("panda")
+    rg, kin, cam = load_shipped(robot), make_kinematics(robot), robot.camera(96)
+    rng = np.random.default_rng(0)
+    qs = jnp.asarray(robot.random_q(rng, 4), jnp.float32)
+    goals = jnp.asarray(rng.uniform(size=(4, 96, 96, 3)), jnp.float32)
+
+    def grads(raster):
+        def loss(q, goal):
+            return jnp.mean(jnp.square(render_q(rg, kin, q, cam, jnp.ones(3), raster).rgb - goal))
+
+        return jax.jit(jax.vmap(jax.value_and_grad(loss)))(qs, goals)
+
+    out = grads(dataclasses.replace(PLANNING_RASTER, compositor="pallas"))
+    ref = grads(PLANNING_RASTER)
+    return max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(out, ref))
 
 
 def run_case(case: str) -> None:
