@@ -9,10 +9,11 @@
    keys orders hits by tile, then front to back; ``searchsorted`` gives each
    tile's ``[start, end)`` range, and the first ``max_gaussians_per_tile`` hits
    of every tile are gathered into a static [tiles, budget] table.
-3. Compositing, front to back in chunks of ``chunk_size`` Gaussians: all
+3. Compositing, front to back in chunks of ``chunk_size`` Gaussians. Tiles
+   sorted busiest first are split into ``tile_groups`` groups; in a group all
    tiles step through the same chunk index (each chunk is vmapped over
-   tiles), and the loop ends after the busiest tile's last chunk or once every
-   pixel has stopped. A ``jax.custom_vjp`` walks the chunks back to front in
+   tiles), and its loop ends after the group's busiest tile's last chunk or
+   once every pixel has stopped. A ``jax.custom_vjp`` walks the chunks back to front in
    the backward pass and recovers the transmittance by dividing by
    ``1 - alpha`` (gsplat's approach), so nothing per pixel and per Gaussian is
    stored. ``RasterConfig(compositor="pallas")`` runs the same math as per-tile
@@ -103,6 +104,14 @@ class RasterConfig:
         left out are dropped and counted in ``overflow``. 1.0 composites every
         tile (the default: exact). The planner uses 0.5
         (``objective.PLANNING_RASTER``).
+      tile_groups: tiles are composited busiest first in this many groups of
+        growing size (the last holds half of the tiles, the one before a
+        quarter, ...; the first two the busiest ``1 / 2**(groups - 1)`` each),
+        and each group's chunk loop runs only to its own busiest tile. A robot
+        fills a few tiles densely and most sparsely (the shipped Panda at
+        480^2: busiest tile about 500 hits, mean 19), so one loop for all
+        tiles would do the busiest tile's work everywhere. The image is the
+        same for any value; 1 is a single group.
       custom_vjp: use the hand-written back-to-front backward pass. If False,
         compositing is differentiated by autodiff through a checkpointed scan
         over chunks (slower; a reference for the custom backward).
@@ -126,6 +135,7 @@ class RasterConfig:
     min_transmittance: float = 1e-4
     jacobian_clip: float = 0.3
     active_tile_fraction: float = 1.0
+    tile_groups: int = 5
     custom_vjp: bool = True
     compositor: str = "xla"
 
@@ -141,6 +151,8 @@ class RasterConfig:
             raise ValueError("intersections_per_gaussian must be >= 0")
         if not 0.0 < self.active_tile_fraction <= 1.0:
             raise ValueError(f"active_tile_fraction must be in (0, 1], got {self.active_tile_fraction}")
+        if self.tile_groups < 1:
+            raise ValueError(f"tile_groups must be >= 1, got {self.tile_groups}")
         if self.compositor not in ("xla", "pallas"):
             raise ValueError(f"compositor must be 'xla' or 'pallas', got {self.compositor!r}")
         if self.compositor == "pallas":
@@ -611,11 +623,18 @@ def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = R
     pix = jnp.asarray(_tile_pixel_centres(tiles_x, tiles_y, ts), dtype)
     num_tiles = tiles_x * tiles_y
     num_active = min(num_tiles, math.ceil(config.active_tile_fraction * num_tiles))
-    if num_active < num_tiles:
-        _, active = lax.top_k(counts, num_active)  # the busiest tiles
+    if num_active < num_tiles or config.tile_groups > 1:
+        _, active = lax.top_k(counts, num_active)  # the busiest tiles, busiest first
         overflow = overflow + jnp.sum(counts) - jnp.sum(counts[active])
         return TileInputs(table[ids[active]], counts[active], pix[active], active.astype(jnp.int32), overflow)
     return TileInputs(table[ids], counts, pix, jnp.arange(num_tiles, dtype=jnp.int32), overflow)
+
+
+def tile_group_edges(num_tiles: int, groups: int) -> list[int]:
+    """Static edges ``[0, ..., num_tiles]`` of ``RasterConfig.tile_groups`` groups of tiles sorted busiest first:
+    the group edges are ``ceil(num_tiles / 2**k)`` for k = groups - 1 ... 1 (empty groups dropped)."""
+    edges = [0] + [math.ceil(num_tiles / 2**k) for k in range(groups - 1, 0, -1)] + [num_tiles]
+    return sorted(set(edges))
 
 
 def compositor(config: RasterConfig):
@@ -657,8 +676,11 @@ def rasterize(
     tiles_x, tiles_y = math.ceil(W / ts), math.ceil(H / ts)
     num_tiles = tiles_x * tiles_y
     tiles = prepare_tiles(gaussians, camera, config)
-    rgb, depth, T = compositor(config)(config, tiles.feats, tiles.counts, tiles.pix)
-    if tiles.active.shape[0] < num_tiles:  # scatter the composited tiles into the grid
+    composite = compositor(config)
+    edges = tile_group_edges(tiles.counts.shape[0], config.tile_groups)
+    parts = [composite(config, tiles.feats[a:b], tiles.counts[a:b], tiles.pix[a:b]) for a, b in zip(edges, edges[1:])]
+    rgb, depth, T = (jnp.concatenate(x) for x in zip(*parts))
+    if tiles.active.shape[0] < num_tiles or config.tile_groups > 1:  # scatter the composited tiles into the grid
         P = ts * ts
         rgb = jnp.zeros((num_tiles, P, 3), dtype).at[tiles.active].set(rgb)
         depth = jnp.zeros((num_tiles, P), dtype).at[tiles.active].set(depth)
