@@ -643,3 +643,39 @@ def test_active_tiles_match_full_compositing_and_count_what_they_drop():
     one = jit_render(RasterConfig(active_tile_fraction=1.0 / 36))(g, cam, bg)
     assert int(one.overflow) > 0
     assert np.abs(np.asarray(one.rgb) - rgb).max() > 1e-2
+
+
+def test_tile_groups_change_nothing():
+    """Compositing the tiles in groups, busiest first, each with its own loop
+    bound, gives the single-loop image and gradient (to float rounding, as XLA
+    may fuse the per-group programs differently); the groups partition the
+    tiles with the busiest in the smallest groups."""
+    from vrrt_jax.render.rasterize import tile_group_edges
+
+    assert tile_group_edges(450, 5) == [0, 29, 57, 113, 225, 450]
+    assert tile_group_edges(3, 5) == [0, 1, 2, 3]
+    assert tile_group_edges(7, 1) == [0, 7]
+    for n, k in [(1, 1), (2, 4), (36, 5), (900, 8)]:
+        e = tile_group_edges(n, k)
+        assert e[0] == 0 and e[-1] == n and all(a < b for a, b in zip(e, e[1:])) and len(e) <= k + 1
+
+    g, cam, bg = random_scene(7, 120), make_camera(width=80, height=64), jnp.asarray([0.3, 0.6, 0.9])
+    base_cfg = RasterConfig(tile_groups=1, chunk_size=8, max_gaussians_per_tile=64)
+
+    def loss(g, cfg):
+        return jnp.sum(jnp.square(rasterize(g, cam, bg, cfg).rgb - 0.5))
+
+    base = jit_render(base_cfg)(g, cam, bg)
+    g_base = jax.jit(jax.grad(loss), static_argnums=1)(g, base_cfg)
+    for groups, fraction in [(2, 1.0), (5, 1.0), (20, 1.0), (3, 0.75)]:
+        cfg = dataclasses.replace(base_cfg, tile_groups=groups, active_tile_fraction=fraction)
+        out = jit_render(cfg)(g, cam, bg)
+        if fraction == 1.0:
+            np.testing.assert_allclose(out.rgb, base.rgb, rtol=1e-6, atol=1e-7)
+            np.testing.assert_allclose(out.depth, base.depth, rtol=1e-6, atol=1e-7)
+            assert int(out.overflow) == int(base.overflow)
+        grads = jax.jit(jax.grad(loss), static_argnums=1)(g, cfg)
+        if int(out.overflow) == int(base.overflow):  # every non-empty tile composited
+            for a, b in zip(jax.tree.leaves(g_base), jax.tree.leaves(grads)):
+                np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * float(np.abs(a).max()))  # summation order
+    assert np.count_nonzero(np.asarray(base.alpha) > 0.01) > 0.3 * 80 * 64  # the scene fills many tiles
