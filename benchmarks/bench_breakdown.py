@@ -11,7 +11,7 @@ planner's shapes and settings (``PlannerConfig``, ``PlannerParams`` traced as
 in ``plan``), on a tree grown by the planner itself to about half its capacity:
 
 * rendering: the objective's loss and gradient vmapped over the iteration's
-  batch of children (``VisualGoal.value_and_grad``, ``PLANNING_RASTER``);
+  batch of children (``VisualGoal.value_and_grad``, ``planning_raster``);
 * frontier sampling: top-M selection by loss and the parents' ranks
   (``frontier.frontier`` + ``frontier.sample_ranks``);
 * tree operations: the two nearest-node searches of an expansion over the

@@ -29,7 +29,7 @@ from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, st
 from vrrt_jax.demo import sample_goal
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, plan
 from vrrt_jax.render import checkpoint
-from vrrt_jax.render.objective import PLANNING_RASTER
+from vrrt_jax.render.objective import planning_raster
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.robots import get_robot
 from vrrt_jax.scene import generate_scene
@@ -65,9 +65,9 @@ def main(argv=None):
     config = PlannerConfig(capacity=args.capacity, batch_size=32, history_length=1024)
     rows, results = [], []
     t_start = time.perf_counter()
-    raster = dataclasses.replace(PLANNING_RASTER, compositor=args.compositor)
     meta = stamp({"config": dataclasses.asdict(config), "fixed_iterations": args.iterations,
-                  "raster": dataclasses.asdict(raster)})
+                  "raster": {s: dataclasses.asdict(planning_raster(int(s), compositor=args.compositor))
+                             for s in args.sizes.split(",")}})
 
     def write():  # after every measurement, so a run cut short keeps what it measured
         md = ("# Planner speed\n\n" + markdown_stamp(meta) + "\nFixed iteration count (stop rule off), "
@@ -88,7 +88,8 @@ def main(argv=None):
         robot = get_robot(name)
         rg = checkpoint.load(os.path.join(args.models, f"{name}.npz"), robot)[0] if args.models else None
         for size in [int(s) for s in args.sizes.split(",")]:
-            planner = Planner(robot, rg, size=size, config=config, raster=raster)
+            planner = Planner(robot, rg, size=size, config=config,
+                              raster=planning_raster(size, compositor=args.compositor))
             batches = [int(b) for b in args.batches.split(",")]
             problems, goals = make_problems(robot, planner, max(batches), size)
             fixed = PlannerParams(max_iterations=args.iterations, stop_tolerance=-1.0)

@@ -129,8 +129,6 @@ def _real(case: str):
 
 def _rasterize_grad():
     """Loss and gradient of the shipped Panda model, batch of 4 at 96², Pallas vs the XLA compositor."""
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -138,7 +136,7 @@ def _rasterize_grad():
     from vrrt_jax.kinematics import make_kinematics
     from vrrt_jax.models import load_shipped
     from vrrt_jax.render.gaussians import render_q
-    from vrrt_jax.render.objective import PLANNING_RASTER
+    from vrrt_jax.render.objective import planning_raster
     from vrrt_jax.robots import get_robot
 
     robot = get_robot("panda")
@@ -153,8 +151,8 @@ def _rasterize_grad():
 
         return jax.jit(jax.vmap(jax.value_and_grad(loss)))(qs, goals)
 
-    out = grads(dataclasses.replace(PLANNING_RASTER, compositor="pallas"))
-    ref = grads(PLANNING_RASTER)
+    out = grads(planning_raster(96, compositor="pallas"))
+    ref = grads(planning_raster(96))
     return max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(out, ref))
 
 

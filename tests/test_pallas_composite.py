@@ -230,9 +230,9 @@ def test_jit_and_vmap_over_cameras_and_means():
 
 def test_config_validation():
     assert RasterConfig().compositor == "xla"  # never the default
-    from vrrt_jax.render.objective import PLANNING_RASTER
+    from vrrt_jax.render.objective import planning_raster
 
-    assert PLANNING_RASTER.compositor == "xla"
+    assert planning_raster(96).compositor == planning_raster(480).compositor == "xla"
     with pytest.raises(ValueError, match="compositor"):
         RasterConfig(compositor="triton")
     with pytest.raises(ValueError, match="custom_vjp"):

@@ -29,7 +29,7 @@ from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.planning.validity import scene_validity
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, plan
-from vrrt_jax.render.objective import PLANNING_RASTER, visual_goal
+from vrrt_jax.render.objective import planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
 from vrrt_jax.scene import Scene
@@ -117,7 +117,7 @@ class Planner:
         self.size = (self.cameras[0].height, self.cameras[0].width)
         self.config = config
         self.params = params
-        self.raster = raster or PLANNING_RASTER
+        self.raster = raster or planning_raster(max(self.size))
         self.kinematics = make_kinematics(robot)
         self.checker = make_checker(robot, n_slots=n_slots) if checker is None else checker
         self._plan = jax.jit(plan, static_argnums=0)

@@ -35,10 +35,15 @@ def default_settings(size: int | None = None) -> DemoSettings:
     on_gpu = jax.default_backend() != "cpu"
     if on_gpu:
         return DemoSettings(size or 480, PlannerConfig(capacity=8192, batch_size=32), PlannerParams(max_iterations=600))
+    # On the CPU the demo runs its whole iteration budget: at 96^2 the best loss
+    # (about 1e-3) improves by less than the paper's 1e-4 stop tolerance per
+    # iteration long before the arm is at the goal, so the stop rule would end
+    # it early (Panda seed 0: stopped after 36 iterations at 0.17 rad; 150
+    # iterations reached 0.025 rad).
     return DemoSettings(
         size or 96,
-        PlannerConfig(capacity=2048, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
-        PlannerParams(max_iterations=120, patience=30),
+        PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
+        PlannerParams(max_iterations=150, patience=150),
     )
 
 

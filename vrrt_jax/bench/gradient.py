@@ -27,7 +27,7 @@ import optax
 
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.render.fit import heldout_poses
-from vrrt_jax.render.objective import PLANNING_RASTER, visual_goal
+from vrrt_jax.render.objective import visual_goal
 from vrrt_jax.robots import Robot
 
 REACHED = 0.02  # rad, mean absolute joint error
@@ -81,7 +81,7 @@ def gradient_trials(robot: Robot, gaussians, n_trials: int, settings: GradientTr
 
     finals, final_loss, goal_loss = [], [], []
     for q0, q_goal, goal in zip(q0s, goals_q, goal_images):
-        objective = visual_goal(gaussians, kin, cam, goal, raster=PLANNING_RASTER)
+        objective = visual_goal(gaussians, kin, cam, goal)  # the planner's rasterizer settings for this size
         q, lf, lg = descend(jnp.asarray(q0, jnp.float32), jnp.asarray(q_goal, jnp.float32), objective)
         finals.append(np.asarray(q))
         final_loss.append(float(lf))

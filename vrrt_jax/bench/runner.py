@@ -82,7 +82,7 @@ class RunSpec:
     size: plan at this image size (goal images are resized); None: the dataset's.
     models: robot -> Gaussian checkpoint path (default: the shipped model);
       results are tied to the file's content (``model_identity``), not its path.
-    raster: overrides of the planner's ``RasterConfig`` (``objective.PLANNING_RASTER``).
+    raster: overrides of the planner's ``RasterConfig`` (``objective.planning_raster`` of the image size).
     devices: "1", "all" or a number of local devices to shard problems over.
     mujoco_check: also check paths with C MuJoCo on the meshes and compute
       the MuJoCo PSNR.
@@ -133,11 +133,11 @@ class RunSpec:
             m.planner_config()  # raises ValueError naming a bad static setting
             if m.kind == "rrt_star_to" and m.source in names and names.index(m.source) > names.index(m.name):
                 raise ValueError(f"--methods: {m.name} needs {m.source}'s results; list {m.source} first")
-        from vrrt_jax.render.objective import PLANNING_RASTER
+        from vrrt_jax.render.objective import planning_raster
 
         try:
-            dataclasses.replace(PLANNING_RASTER, **self.raster)
-        except TypeError as e:
+            planning_raster(self.size or 480, **self.raster)
+        except (TypeError, ValueError) as e:
             raise ValueError(f"--raster: {e}") from None
         from vrrt_jax.render import checkpoint
 
@@ -559,7 +559,7 @@ class RobotContext:
         from vrrt_jax.kinematics import make_kinematics
         from vrrt_jax.planning.validity import scene_validity
         from vrrt_jax.render import checkpoint
-        from vrrt_jax.render.objective import PLANNING_RASTER, visual_goal
+        from vrrt_jax.render.objective import planning_raster, visual_goal
         from vrrt_jax.robots import get_robot
 
         self.robot = robot = get_robot(name)
@@ -570,7 +570,7 @@ class RobotContext:
         self.camera = robot.camera(size)
         self.checker = make_checker(robot, n_slots=10)
         objective = visual_goal(gaussians, make_kinematics(robot), self.camera, np.ones((size, size, 3), np.float32),
-                                raster=dataclasses.replace(PLANNING_RASTER, **raster))
+                                raster=planning_raster(size, **raster))
         validity = scene_validity(self.checker, None, robot)
         self.shared = Shared(objective, validity, jnp.asarray(robot.q_start, jnp.float32),
                              jnp.asarray(robot.lower, jnp.float32), jnp.asarray(robot.upper, jnp.float32))
@@ -806,7 +806,10 @@ def model_identity(robot: str, path: str | None) -> dict:
 
 def settings_payload(method: Method, spec: RunSpec, size: int, model_sha256: str) -> dict:
     """Everything a result of ``method`` depends on besides its task and seed (hashed by ``settings_hash``)."""
-    return {"method": method.settings(), "size": size, "raster": dict(spec.raster), "model_sha256": model_sha256,
+    from vrrt_jax.render.objective import planning_raster
+
+    return {"method": method.settings(), "size": size, "raster": dict(spec.raster),
+            "raster_resolved": dataclasses.asdict(planning_raster(size, **spec.raster)), "model_sha256": model_sha256,
             "mujoco_check": bool(spec.mujoco_check)}
 
 

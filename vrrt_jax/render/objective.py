@@ -22,12 +22,34 @@ from vrrt_jax.kinematics import Kinematics
 from vrrt_jax.render.gaussians import RobotGaussians, render_q
 from vrrt_jax.render.rasterize import RasterConfig
 
-# The planner's rasterizer settings: composite only the busiest half of the
-# tiles. An arm seen by its default camera covers far fewer (the shipped Panda
-# at 240^2: under 30%), so the output is the same as compositing every tile
-# and loss + gradient were 4.4x faster (CPU, batch of 4 at 240^2); anything
-# left out is counted in the render's ``overflow``.
-PLANNING_RASTER = RasterConfig(active_tile_fraction=0.5)
+def planning_raster(size: int, **overrides) -> RasterConfig:
+    """The planner's rasterizer settings for images whose longer side is ``size`` pixels.
+
+    * Only the busiest half of the tiles is composited: an arm seen by its
+      default camera covers far fewer (the shipped Panda at 240^2: under 30 %
+      of the 16-px tiles), so the image is the same and loss + gradient were
+      4.4x faster (CPU, batch of 4 at 240^2).
+    * The per-tile budget must hold the busiest tile's hits. The smaller the
+      image, the more of the robot falls into one tile: the shipped Panda's
+      busiest 16-px tile holds 1,393 hits at 96^2 and about 500 at 480^2. A
+      budget of 256 dropped 2,000-3,500 hits per 96^2 render and cost 3-6 dB
+      of PSNR against MuJoCo (all three robots; 1-3 dB at 240^2). So: up to
+      128 px, 8-px tiles and a budget of 2,048; up to 256 px, 8-px tiles and
+      1,024; larger, 16-px tiles and 1,024 (8-px tiles with 16 tile hits per
+      Gaussian). Over 32 poses per robot, the start and 31 random ones, the
+      largest overflow was 0 at 96^2 and 240^2 and at most 1,100 hits (mean
+      under 140) at 320^2 and 480^2, from tightly folded random poses.
+
+    Whatever is dropped is counted in the render's ``overflow``. ``overrides``
+    replace fields (``RasterConfig``'s names).
+    """
+    if size <= 128:
+        base = RasterConfig(tile_size=8, max_gaussians_per_tile=2048, intersections_per_gaussian=16)
+    elif size <= 256:
+        base = RasterConfig(tile_size=8, max_gaussians_per_tile=1024, intersections_per_gaussian=16)
+    else:
+        base = RasterConfig(tile_size=16, max_gaussians_per_tile=1024)
+    return dataclasses.replace(base, active_tile_fraction=0.5, **overrides)
 
 
 def stack_cameras(cameras: Sequence[Camera]) -> Camera:
@@ -58,7 +80,7 @@ class VisualGoal:
     goal_rgb: jax.Array
     background: jax.Array
     weight: jax.Array
-    raster: RasterConfig = dataclasses.field(default=PLANNING_RASTER, metadata=dict(static=True))
+    raster: RasterConfig = dataclasses.field(metadata=dict(static=True))
 
     def render(self, q: jax.Array) -> jax.Array:
         """[V, H, W, 3] renders at ``q`` [d]."""
@@ -84,13 +106,14 @@ def visual_goal(
     *,
     background=(1.0, 1.0, 1.0),
     mask=None,
-    raster: RasterConfig = PLANNING_RASTER,
+    raster: RasterConfig | None = None,
 ) -> VisualGoal:
     """Build a ``VisualGoal`` from one camera and image or several of each.
 
     goal_rgb: [H, W, 3] or [V, H, W, 3] float in [0, 1] (validated).
     background: RGB [3], or image(s) [H, W, 3] / [V, H, W, 3].
     mask: None, or [H, W] / [V, H, W] weights in [0, 1].
+    raster: rasterizer settings (default: ``planning_raster`` of the image size).
     """
     from vrrt_jax.io import check_image
 
@@ -142,5 +165,5 @@ def visual_goal(
         goal_rgb=jnp.asarray(goal),
         background=jnp.asarray(bg),
         weight=jnp.asarray(weight),
-        raster=raster,
+        raster=planning_raster(max(H, W)) if raster is None else raster,
     )

@@ -103,7 +103,7 @@ class RasterConfig:
         compositing them all wastes most of the work. Hits of non-empty tiles
         left out are dropped and counted in ``overflow``. 1.0 composites every
         tile (the default: exact). The planner uses 0.5
-        (``objective.PLANNING_RASTER``).
+        (``objective.planning_raster``).
       tile_groups: tiles are composited busiest first in this many groups of
         growing size (the last holds half of the tiles, the one before a
         quarter, ...; the first two the busiest ``1 / 2**(groups - 1)`` each),
