@@ -92,7 +92,9 @@ def timed(fn, *args, min_time: float = 1.0, min_reps: int = 3) -> tuple[float, f
     return first, (time.perf_counter() - t) / reps
 
 
-def throughput(robots, backends, batches, min_time) -> list[dict]:
+def throughput(robots, backends, batches, min_time, on_row=lambda rows: None) -> list[dict]:
+    """Configurations per second of MJX kinematics and of each backend's ``is_free``; ``on_row(rows so far)``
+    after every measurement (the caller writes them, so a run cut short keeps them)."""
     out = []
     free = jax.jit(jax.vmap(C.is_free, in_axes=(None, 0, None)))
 
@@ -118,6 +120,7 @@ def throughput(robots, backends, batches, min_time) -> list[dict]:
                 f"{k} {row[k]['configs_per_s']:,.0f}/s ({row[k]['us_per_config']:.1f} us)" for k in ["kinematics", *backends]
             ), flush=True)
             out.append(row)
+            on_row(out)
     return out
 
 
@@ -554,15 +557,20 @@ def main(argv=None) -> int:
                                   edge_span_rad=[EDGE_SPAN_MIN, EDGE_SPAN_MAX])
         report["conservativeness"] = conservativeness(robots, backends, args.n, args.scenes, n_edges)
     report["throughput"] = []
-    if not args.skip_throughput:
-        print("(a) throughput", flush=True)
-        report["throughput"] = throughput(robots, backends, batches, args.min_time)
     os.makedirs(args.out, exist_ok=True)
     tag = re.sub(r"[^A-Za-z0-9]+", "_", dev.device_kind).strip("_").lower() or dev.platform
     base = os.path.join(args.out, f"collision_{tag}{args.tag}")
-    write_text_atomic(base + ".json", json.dumps(
-        report, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)) + "\n")
-    write_text_atomic(base + ".md", markdown(report))
+
+    def write(rows):
+        report["throughput"] = rows
+        write_text_atomic(base + ".json", json.dumps(
+            report, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)) + "\n")
+        write_text_atomic(base + ".md", markdown(report))
+
+    if not args.skip_throughput:
+        print("(a) throughput", flush=True)
+        throughput(robots, backends, batches, args.min_time, on_row=write)
+    write(report["throughput"])
     print(f"wrote {base}.json and {base}.md")
     return 0
 
