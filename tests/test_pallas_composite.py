@@ -2,8 +2,8 @@
 
 On a CPU the kernels run in Pallas interpret mode (chosen automatically), so
 these tests check the kernels' math and their plumbing (custom_vjp, jit, vmap),
-not Triton: nothing here has been compiled for or run on a GPU. On a GPU
-machine the same tests would run the Triton kernels. ``test_kernels_lower_to_triton``
+not Triton. On a GPU machine the same tests run the Triton kernels (not done
+yet: their first GPU run stopped on an import newer JAX removed, since fixed). ``test_kernels_lower_to_triton``
 checks only that the kernels lower to Triton IR (the Pallas step before
 Triton's own compiler).
 """

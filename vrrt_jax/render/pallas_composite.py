@@ -34,9 +34,12 @@ What is verified: on CPU the kernels run in Pallas interpret mode (chosen
 automatically when the default backend is CPU), where tests/test_pallas_composite.py
 checks images and gradients against the XLA compositor; and the kernels lower
 to Triton IR for ``cuda`` on a CPU-only jaxlib (the Pallas->Triton-IR step,
-not Triton's PTX compiler). What is not: the kernels have never been compiled
-by Triton or run on a GPU, and their speed is unmeasured. ``num_warps`` and
-``num_stages`` below are untuned guesses.
+not Triton's PTX compiler). On a GPU they have not worked yet: the first run
+(NVIDIA H200, jax 0.11.2) crashed the process with a segmentation fault when
+the rasterizer benchmark first compiled and ran this path, and where it
+crashes is not known (``benchmarks/pallas_probe.py`` runs each construct and
+kernel in its own process to find it). Their speed is unmeasured;
+``num_warps`` and ``num_stages`` below are untuned guesses.
 """
 
 from __future__ import annotations

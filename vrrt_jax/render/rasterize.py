@@ -17,8 +17,8 @@
    the backward pass and recovers the transmittance by dividing by
    ``1 - alpha`` (gsplat's approach), so nothing per pixel and per Gaussian is
    stored. ``RasterConfig(compositor="pallas")`` runs the same math as per-tile
-   Pallas kernels instead (``vrrt_jax.render.pallas_composite``; untested on
-   GPU); this XLA loop stays the default and the reference.
+   Pallas kernels instead (``vrrt_jax.render.pallas_composite``; it crashed on
+   its first GPU run); this XLA loop stays the default and the reference.
 
 Pixel conventions are ``vrrt_jax.camera``'s: OpenCV axes, continuous pixel
 coordinates, pixel ``(v, u)`` evaluated at its centre ``(u + 0.5, v + 0.5)``.
@@ -119,7 +119,7 @@ class RasterConfig:
         below) or ``"pallas"``: the same math as per-tile Pallas kernels,
         forward and backward (``pallas_composite``), which keep the per pixel x
         Gaussian terms out of HBM. Interpreted on CPU; on GPU it targets the
-        Triton backend but has never been run there (see that module).
+        Triton backend, where its first run crashed (see that module).
         Needs ``custom_vjp``, a power-of-two ``tile_size`` and ``chunk_size``,
         and float32 inputs.
     """
