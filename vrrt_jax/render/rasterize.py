@@ -13,10 +13,10 @@
    sorted busiest first are split into ``tile_groups`` groups; in a group all
    tiles step through the same chunk index (each chunk is vmapped over
    tiles), and its loop ends after the group's busiest tile's last chunk or
-   once every pixel has stopped. A ``jax.custom_vjp`` walks the chunks back to front in
-   the backward pass and recovers the transmittance by dividing by
-   ``1 - alpha`` (gsplat's approach), so nothing per pixel and per Gaussian is
-   stored. ``RasterConfig(compositor="pallas")`` runs the same math as per-tile
+   once every pixel has stopped. A ``jax.custom_vjp`` walks the chunks back
+   to front in the backward pass and recovers the transmittance by dividing
+   by ``1 - alpha`` (gsplat's approach), so nothing per pixel and per
+   Gaussian is stored. ``RasterConfig(compositor="pallas")`` runs the same math as per-tile
    Pallas kernels instead (``vrrt_jax.render.pallas_composite``; it crashed on
    its first GPU run); this XLA loop stays the default and the reference.
 
@@ -622,12 +622,20 @@ def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = R
     table = jnp.where(proj.valid[:, None], table, 0.0)
     pix = jnp.asarray(_tile_pixel_centres(tiles_x, tiles_y, ts), dtype)
     num_tiles = tiles_x * tiles_y
-    num_active = min(num_tiles, math.ceil(config.active_tile_fraction * num_tiles))
-    if num_active < num_tiles or config.tile_groups > 1:
-        _, active = lax.top_k(counts, num_active)  # the busiest tiles, busiest first
+    if _selects_tiles(config, num_tiles):
+        _, active = lax.top_k(counts, _num_active(config, num_tiles))  # the busiest tiles, busiest first
         overflow = overflow + jnp.sum(counts) - jnp.sum(counts[active])
         return TileInputs(table[ids[active]], counts[active], pix[active], active.astype(jnp.int32), overflow)
     return TileInputs(table[ids], counts, pix, jnp.arange(num_tiles, dtype=jnp.int32), overflow)
+
+
+def _num_active(config: RasterConfig, num_tiles: int) -> int:
+    return min(num_tiles, math.ceil(config.active_tile_fraction * num_tiles))
+
+
+def _selects_tiles(config: RasterConfig, num_tiles: int) -> bool:
+    """Whether ``prepare_tiles`` picks and reorders tiles (busiest first), so results need scattering back."""
+    return _num_active(config, num_tiles) < num_tiles or config.tile_groups > 1
 
 
 def tile_group_edges(num_tiles: int, groups: int) -> list[int]:
@@ -680,7 +688,7 @@ def rasterize(
     edges = tile_group_edges(tiles.counts.shape[0], config.tile_groups)
     parts = [composite(config, tiles.feats[a:b], tiles.counts[a:b], tiles.pix[a:b]) for a, b in zip(edges, edges[1:])]
     rgb, depth, T = (jnp.concatenate(x) for x in zip(*parts))
-    if tiles.active.shape[0] < num_tiles or config.tile_groups > 1:  # scatter the composited tiles into the grid
+    if _selects_tiles(config, num_tiles):  # scatter the composited tiles into the grid
         P = ts * ts
         rgb = jnp.zeros((num_tiles, P, 3), dtype).at[tiles.active].set(rgb)
         depth = jnp.zeros((num_tiles, P), dtype).at[tiles.active].set(depth)
