@@ -27,6 +27,7 @@ import vrrt_jax  # noqa: F401
 from vrrt_jax.api import Planner
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import sample_goal
+from vrrt_jax.planning.validity import start_free_test
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, plan
 from vrrt_jax.render import checkpoint
 from vrrt_jax.render.objective import planning_raster
@@ -36,15 +37,19 @@ from vrrt_jax.scene import generate_scene
 
 
 def make_problems(robot, planner: Planner, n: int, size: int, seed: int = 0):
+    """``n`` demo-style problems (scenes whose start is free in the planner's checker)."""
+    accept = start_free_test(planner.checker, robot)
     problems, goals = [], []
+    t0 = time.perf_counter()
     for k in range(n):
         rng = np.random.default_rng((seed, k))
-        scene = generate_scene(robot, seed * 100 + k)
+        scene = generate_scene(robot, seed * 100 + k, accept=accept)
         q_goal = sample_goal(robot, scene, rng)
         with MujocoRenderer(robot, scene, width=size, height=size) as r:
             rgb = r.render(q_goal, robot.camera(size), depth=False).rgb
         problems.append(planner.problem(rgb, scene=scene))
         goals.append(q_goal)
+    print(f"{robot.name} {size}: {n} problems in {time.perf_counter() - t0:.0f} s", flush=True)
     return problems, np.stack(goals)
 
 

@@ -128,12 +128,14 @@ class Planner:
             raise ValueError(f"progress_every must be >= 1, got {progress_every}")
         self.progress_every = int(progress_every)
         self._path_free = jax.jit(lambda c, p, b, n: path_is_free(c, p, b, 0.01, 0.0, n))
+        # Jitted: run eagerly, the collision check is hundreds of dispatches (about 1 s on a CPU, more on a GPU).
+        self._node_free = jax.jit(lambda validity, q: validity.node_free(q))
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
         q = self.robot.check_q(self.robot.q_start if q_start is None else q_start, "start")
         validity = scene_validity(self.checker, scene, self.robot)
-        if not bool(validity.node_free(jnp.asarray(q, jnp.float32))):
+        if not bool(self._node_free(validity, jnp.asarray(q, jnp.float32))):
             raise PlanningError("start: the start configuration is in collision (with the scene or itself)")
         return q
 
