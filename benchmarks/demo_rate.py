@@ -58,7 +58,7 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = p.parse_args(argv)
     settings = default_settings(args.size)
-    meta = stamp({"size": settings.size, "config": repr(settings.config), "params": repr(settings.params),
+    meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
                   "seeds": args.seeds, "loadavg_start": os.getloadavg()})
     runs = []
     for name in args.robots.split(","):
@@ -69,7 +69,7 @@ def main(argv=None):
                 r = run_demo(name, seed=seed, out_dir=os.path.join(out, "demo"), size=args.size, progress=False,
                              plots=False)
             wall = time.perf_counter() - t0
-            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.size)
+            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, goal_loss=goal_loss, final_loss=final_loss))

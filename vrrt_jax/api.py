@@ -24,12 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vrrt_jax.camera import Camera
+from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
+from vrrt_jax.planning.refine import RefineConfig, refine_goal
 from vrrt_jax.planning.validity import scene_validity
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, plan
-from vrrt_jax.render.objective import planning_raster, visual_goal
+from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
 from vrrt_jax.scene import Scene
@@ -54,7 +55,11 @@ class PlanOutput:
     final_q: [d]; final_loss: visual loss at final_q; path_length: rad.
     iterations, n_nodes, stop_reason: planner statistics.
     seconds: wall time of the call (compile_seconds: of the first call's compilation).
-    mean_joint_error, success, path_collision_free: set when ``true_goal`` is given.
+    mean_joint_error, success: set when ``true_goal`` is given.
+    refinement: with ``Planner(refine_size=...)``: whether the polish at the
+      goal's size was accepted, the full-size loss before and after, the
+      largest joint change (rad), its seconds; its pose is then the path's
+      last point and ``final_q``.
     result: the full ``PlanResult`` (tree and history, on the host).
     """
 
@@ -71,11 +76,12 @@ class PlanOutput:
     path_collision_free: bool
     mean_joint_error: float | None = None
     success: bool | None = None
+    refinement: dict | None = None
     result: Any = None
 
     def summary(self) -> dict:
         keys = ("final_loss", "path_length", "iterations", "n_nodes", "stop_reason", "seconds", "compile_seconds",
-                "path_collision_free", "mean_joint_error", "success")
+                "path_collision_free", "mean_joint_error", "success", "refinement")
         out = {k: getattr(self, k) for k in keys}
         out["final_q"] = [float(x) for x in self.final_q]
         out["path"] = [[float(x) for x in row] for row in self.path]
@@ -93,6 +99,10 @@ class Planner:
       config: static planner settings; params: default traced tunables.
       raster: rasterizer settings.
       n_slots: obstacle box slots of the collision model.
+      refine_size: if given, goal images come at this size (a whole multiple of
+        ``size``): the tree searches on their area-averaged ``size`` version
+        and the best node is then polished on the full-size images
+        (``vrrt_jax.planning.refine``; ``refine`` sets its steps).
       progress_every: with ``plan(..., progress=True)``, iterations between
         progress reports (default: 1 on the CPU, 10 on accelerators, where
         each report is a device-to-host sync). Planning with progress
@@ -103,6 +113,7 @@ class Planner:
     def __init__(self, robot: Robot, gaussians=None, *, size: int = 480, cameras: Camera | Sequence[Camera] | None = None,
                  config: PlannerConfig = PlannerConfig(), params: PlannerParams = PlannerParams(),
                  raster: RasterConfig | None = None, n_slots: int = 10, checker=None,
+                 refine_size: int | None = None, refine: RefineConfig = RefineConfig(),
                  progress_every: int | None = None):
         from vrrt_jax.models import load_shipped
 
@@ -130,6 +141,17 @@ class Planner:
         self._path_free = jax.jit(lambda c, p, b, n: path_is_free(c, p, b, 0.01, 0.0, n))
         # Jitted: run eagerly, the collision check is hundreds of dispatches (about 1 s on a CPU, more on a GPU).
         self._node_free = jax.jit(lambda validity, q: validity.node_free(q))
+        self.refine_factor = None
+        if refine_size is not None:
+            factor = refine_size / max(self.size)
+            if not (factor >= 1 and factor.is_integer()):
+                raise PlanningError(f"refine_size: expected a whole multiple of the image size {max(self.size)}, "
+                                    f"got {refine_size}")
+            self.refine_factor = int(factor)
+            self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
+            self.refine = refine
+            self._refine = jax.jit(refine_goal, static_argnums=0)
+            self._refine_compiled = False
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -206,11 +228,51 @@ class Planner:
         progress: a live progress bar on stderr (see ``run``).
         """
         _check_seed(seed)
+        fine = None
+        if self.refine_factor is not None:
+            # Validate at the goal's size, then search on the area-averaged images.
+            fine = visual_goal(self.gaussians, self.kinematics, self.refine_cameras, goal_rgb, background=background,
+                               mask=mask)
+            k = self.refine_factor
+            goal_rgb, background = downsample(fine.goal_rgb, k), downsample(fine.background, k)
+            mask = None if mask is None else downsample(fine.weight, k, channels=False)
         problem = self.problem(goal_rgb, q_start=q_start, scene=scene, background=background, mask=mask, hint=hint)
         result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress)
-        return self.output(result, problem, seconds, compile_s, true_goal)
+        refinement = None
+        if fine is not None:
+            refinement, result, compile_r = self.refine_result(result, fine, problem)
+            compile_s += compile_r
+            seconds += refinement["seconds"]
+        return self.output(result, problem, seconds, compile_s, true_goal, refinement)
 
-    def output(self, result: PlanResult, problem: Problem, seconds: float, compile_s: float, true_goal=None) -> PlanOutput:
+    def refine_result(self, result: PlanResult, fine, problem: Problem) -> tuple[dict, PlanResult, float]:
+        """Polish ``result``'s best node on the full-size goal ``fine`` (a ``VisualGoal``).
+
+        Returns the refinement's report, the result with the polished pose
+        appended to its path (if accepted), and compile seconds.
+        """
+        compile_s = 0.0
+        if not self._refine_compiled:
+            t0 = time.perf_counter()
+            self._refine.lower(self.refine, fine, problem.validity, result.final_q).compile()
+            compile_s = time.perf_counter() - t0
+            self._refine_compiled = True
+        t0 = time.perf_counter()
+        ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.final_q))
+        seconds = time.perf_counter() - t0
+        n = int(result.path_points)
+        accepted = bool(ref.accepted) and n < result.path.shape[0]
+        if accepted:
+            step = float(jnp.linalg.norm(ref.q - result.final_q))
+            result = result._replace(path=result.path.at[n:].set(ref.q), path_points=jnp.asarray(n + 1),
+                                     path_length=result.path_length + step, final_q=ref.q)
+        report = dict(accepted=accepted, size=[c.height for c in self.refine_cameras][0],
+                      loss_before=float(ref.loss_before), loss=float(ref.loss) if accepted else float(ref.loss_before),
+                      moved=float(ref.moved) if accepted else 0.0, seconds=seconds)
+        return report, result, compile_s
+
+    def output(self, result: PlanResult, problem: Problem, seconds: float, compile_s: float, true_goal=None,
+               refinement: dict | None = None) -> PlanOutput:
         r = jax.device_get(result)
         n = int(r.path_points)
         path = np.asarray(r.path[:n], np.float64)
@@ -230,6 +292,7 @@ class Planner:
             seconds=seconds,
             compile_seconds=compile_s,
             path_collision_free=free,
+            refinement=refinement,
             result=r,
         )
         if true_goal is not None:

@@ -230,6 +230,19 @@ def look_at(
     )
 
 
+def scale_camera(camera: Camera, factor: float) -> Camera:
+    """The same view at ``factor`` times the resolution (``width * factor`` must be whole).
+
+    With continuous pixel coordinates (pixel i spans [i, i + 1]) scaling the
+    intrinsics maps every ray to the same place in the image.
+    """
+    width, height = camera.width * factor, camera.height * factor
+    if not (factor > 0 and float(width).is_integer() and float(height).is_integer()):
+        raise ValueError(f"scale_camera: {camera.width}x{camera.height} times {factor} is not a whole image size")
+    return dataclasses.replace(camera, fx=camera.fx * factor, fy=camera.fy * factor, cx=camera.cx * factor,
+                               cy=camera.cy * factor, width=int(width), height=int(height))
+
+
 def from_mujoco(model, data, camera: int | str, width: int = 480, height: int = 480) -> Camera:
     """The camera ``camera`` (id or name) of a MuJoCo ``model`` posed in ``data``.
 

@@ -23,12 +23,22 @@ from vrrt_jax.scene import generate_scene
 
 @dataclasses.dataclass(frozen=True)
 class DemoSettings:
-    """The embedded defaults: small images on a CPU, the paper's 480 on a GPU."""
+    """The embedded defaults: small images on a CPU, the paper's 480 on a GPU.
+
+    size: the tree search's image size. refine_size: the goal image's size,
+    on which the best node is polished (``Planner(refine_size=...)``); None:
+    the goal is rendered at ``size`` and not polished.
+    """
 
     size: int
     config: PlannerConfig
     params: PlannerParams
+    refine_size: int | None = None
     goal_distance: tuple[float, float] = (0.9, 1.1)
+
+    @property
+    def goal_size(self) -> int:
+        return self.refine_size or self.size
 
 
 def default_settings(size: int | None = None) -> DemoSettings:
@@ -40,10 +50,15 @@ def default_settings(size: int | None = None) -> DemoSettings:
     # iteration long before the arm is at the goal, so the stop rule would end
     # it early (Panda seed 0: stopped after 36 iterations at 0.17 rad; 150
     # iterations reached 0.025 rad).
+    # At 96^2 the shipped models' loss minimum lies 0.03-0.12 rad (Panda),
+    # 0.03-0.06 rad (Fetch) from the true pose: the goal comes at 192^2 and
+    # the best node is polished there.
+    size = size or 96
     return DemoSettings(
-        size or 96,
+        size,
         PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
         PlannerParams(max_iterations=150, patience=150),
+        refine_size=2 * size if size <= 128 else None,
     )
 
 
@@ -74,13 +89,16 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     checker = make_checker(robot, n_slots=10)
     scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
     q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
-    camera = robot.camera(settings.size)
-    with MujocoRenderer(robot, scene, width=settings.size, height=settings.size) as r:
+    camera = robot.camera(settings.goal_size)
+    with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
         goal_rgb = r.render(q_goal, camera, depth=False).rgb
     if progress:
         print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "
-              f"planning at {settings.size}x{settings.size} on {jax.default_backend()} ...", file=sys.stderr, flush=True)
-    planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker)
+              f"planning at {settings.size}x{settings.size}"
+              + (f", polishing at {settings.refine_size}x{settings.refine_size}" if settings.refine_size else "")
+              + f" on {jax.default_backend()} ...", file=sys.stderr, flush=True)
+    planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
+                      refine_size=settings.refine_size)
     out = planner.plan(goal_rgb, scene=scene, seed=seed, true_goal=q_goal, progress=progress)
     return write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, plots=plots, true_goal=q_goal,
                               frontier_size=settings.config.frontier_size, progress=progress)

@@ -52,6 +52,21 @@ def planning_raster(size: int, **overrides) -> RasterConfig:
     return dataclasses.replace(base, active_tile_fraction=0.5, **overrides)
 
 
+def downsample(images, factor: int, *, channels: bool = True):
+    """Area-average images by a whole ``factor`` along height and width.
+
+    images: [..., H, W, C] (``channels``) or [..., H, W] (masks); H and W
+    multiples of ``factor``. Returns float32 [..., H / factor, W / factor(, C)].
+    """
+    a = np.asarray(images, np.float32)
+    if not channels:
+        return downsample(a[..., None], factor)[..., 0]
+    h, w = a.shape[-3:-1]
+    if h % factor or w % factor:
+        raise ValueError(f"downsample: a {h}x{w} image is not a multiple of {factor}")
+    return a.reshape(*a.shape[:-3], h // factor, factor, w // factor, factor, a.shape[-1]).mean(axis=(-4, -2))
+
+
 def stack_cameras(cameras: Sequence[Camera]) -> Camera:
     """Cameras of one size stacked along a leading view axis."""
     sizes = {(c.width, c.height) for c in cameras}

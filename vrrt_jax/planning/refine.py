@@ -1,0 +1,89 @@
+"""Goal refinement: a final gradient polish of the best node at a finer image size.
+
+The tree search can run at a reduced image size (the CPU demo searches at
+96²) where the fitted Gaussians' loss minimum sits a few hundredths of a
+radian from the true pose (Panda at 96²: 0.03-0.12 rad mean drift of Adam
+started at the true goal; at 160²: 0.01-0.03 rad). ``refine_goal`` starts at
+the best node, runs Adam on the loss against the goal image at full size
+(limits enforced by projection) and keeps the lowest-loss iterate. It is
+accepted only if it lowers the full-size loss and the straight segment from
+the best node to it is collision-free, so the path stays valid: the refined
+configuration becomes the path's last point.
+
+This is an extension of the paper's method (it plans at the goal's 480²) and
+is off unless asked for (``Planner(refine_size=...)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from vrrt_jax.planning.rrt_star import segment_free
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineConfig:
+    """steps: Adam steps (static); learning_rate: Adam's step size (rad);
+    edge_resolution: largest per-joint gap between collision checks on the
+    segment from the best node to the refined pose (rad)."""
+
+    steps: int = 100
+    learning_rate: float = 2e-3
+    edge_resolution: float = 0.01
+
+    def __post_init__(self):
+        if self.steps < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
+            raise ValueError(f"RefineConfig needs steps >= 1 and positive rates, got {self}")
+
+    @property
+    def n_edge_points(self) -> int:
+        """Checks on the segment: Adam moves each joint at most about ``learning_rate`` per step."""
+        return int(math.ceil(1.5 * self.steps * self.learning_rate / self.edge_resolution)) + 2
+
+
+class Refinement(NamedTuple):
+    """q: [d] the refined pose (the input if not accepted); loss_before, loss: [] full-size
+    losses at the input and at ``q``; accepted: [] bool; moved: [] max per-joint change (rad)."""
+
+    q: jax.Array
+    loss_before: jax.Array
+    loss: jax.Array
+    accepted: jax.Array
+    moved: jax.Array
+
+
+def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Refinement:
+    """Polish ``q0`` [d] on ``objective`` (a ``VisualGoal``) inside ``validity``'s limits.
+
+    Pure and jit-able with ``config`` static.
+    """
+    opt = optax.adam(config.learning_rate)
+    lower, upper = validity.lower, validity.upper
+
+    def step(carry, _):
+        q, state, best_q, best_loss = carry
+        loss, grad = objective.value_and_grad(q)
+        better = loss < best_loss
+        best_q = jnp.where(better, q, best_q)
+        best_loss = jnp.where(better, loss, best_loss)
+        updates, state = opt.update(grad, state, q)
+        q = jnp.clip(optax.apply_updates(q, updates), lower, upper)
+        return (q, state, best_q, best_loss), None
+
+    loss0 = objective.value(q0)
+    (q, _, best_q, best_loss), _ = jax.lax.scan(step, (q0, opt.init(q0), q0, loss0), None, length=config.steps)
+    last_loss = objective.value(q)
+    best_q = jnp.where(last_loss < best_loss, q, best_q)
+    best_loss = jnp.minimum(last_loss, best_loss)
+    finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
+    free = segment_free(validity.node_free, q0, best_q, config.n_edge_points, config.edge_resolution)
+    accepted = finite & (best_loss < loss0) & free
+    q_out = jnp.where(accepted, best_q, q0)
+    return Refinement(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
+                      moved=jnp.max(jnp.abs(q_out - q0)))
