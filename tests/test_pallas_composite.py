@@ -228,6 +228,38 @@ def test_jit_and_vmap_over_cameras_and_means():
         np.testing.assert_allclose(grads[i], gr, rtol=1e-4, atol=2e-5 * np.abs(gr).max())
 
 
+def _pallas_grids(jaxpr):
+    """The grid of every pallas_call in ``jaxpr`` and its sub-jaxprs."""
+    grids = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "pallas_call":
+            grids.append(tuple(eqn.params["grid_mapping"].grid))
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                inner = getattr(sub, "jaxpr", sub)
+                if isinstance(inner, jax.extend.core.Jaxpr):
+                    grids += _pallas_grids(inner)
+    return grids
+
+
+def test_vmap_folds_the_batch_into_the_tile_grid():
+    """A vmapped kernel (a second grid axis) crashed XLA's GPU compiler; the batch is folded into the tiles."""
+    g = random_scene(13, 20)
+    cams = [make_camera(W, H, eye=e) for e in [(2.5, 0.4, 0.9), (0.3, 2.4, 1.0), (1.5, 1.5, 1.2)]]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *cams)
+    bg = jnp.ones(3)
+    cfg = pallas(SMALL)
+
+    def loss(o, cam):
+        return jnp.sum(rasterize(g, dataclasses.replace(cam, fx=cam.fx + o), bg, cfg).rgb ** 2)
+
+    single = _pallas_grids(jax.make_jaxpr(jax.value_and_grad(loss))(0.0, cams[0]).jaxpr)
+    batched = _pallas_grids(jax.make_jaxpr(jax.vmap(jax.value_and_grad(loss)))(jnp.zeros(3), stacked).jaxpr)
+    assert len(single) == len(batched) >= 2  # forward and backward
+    assert all(len(grid) == 1 for grid in batched), batched
+    assert sorted(b[0] for b in batched) == sorted(3 * s[0] for s in single)
+
+
 def test_config_validation():
     assert RasterConfig().compositor == "xla"  # never the default
     from vrrt_jax.render.objective import planning_raster

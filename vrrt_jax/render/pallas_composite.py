@@ -34,11 +34,13 @@ What is verified: on CPU the kernels run in Pallas interpret mode (chosen
 automatically when the default backend is CPU), where tests/test_pallas_composite.py
 checks images and gradients against the XLA compositor; and the kernels lower
 to Triton IR for ``cuda`` on a CPU-only jaxlib (the Pallas->Triton-IR step,
-not Triton's PTX compiler). On a GPU they have not worked yet: the first run
-(NVIDIA H200, jax 0.11.2) crashed the process with a segmentation fault when
-the rasterizer benchmark first compiled and ran this path, and where it
-crashes is not known (``benchmarks/pallas_probe.py`` runs each construct and
-kernel in its own process to find it). Their speed is unmeasured;
+not Triton's PTX compiler). On an H100 (jax 0.11.2, ``benchmarks/pallas_probe.py``)
+the unbatched forward and backward kernels and the vmapped backward kernel
+compiled and matched interpret mode to 4e-6, but XLA's GPU compiler
+segfaulted on the *vmapped* forward kernel (the batch became a second grid
+axis). So neither kernel is vmapped any more: under ``jax.vmap`` the batch is
+folded into the tile axis (``_fold_batch``), one grid of ``batch * tiles``
+programs; that path has not run on a GPU yet. Their speed is unmeasured;
 ``num_warps`` and ``num_stages`` below are untuned guesses.
 """
 
@@ -107,6 +109,34 @@ def _call(kernel, out_shape, in_specs, out_specs, num_tiles, interpret):
         interpret=interpret,
         **params,
     )
+
+
+def _fold_batch(fn):
+    """``fn(config, *arrays, interpret)`` whose arrays share a leading tile axis,
+    made so that ``jax.vmap`` folds the batch into that axis (one kernel launch
+    over ``batch * tiles`` programs) instead of batching the kernel."""
+
+    @functools.lru_cache(maxsize=None)
+    def folded(config, interpret):
+        @jax.custom_batching.custom_vmap
+        def call(*arrays):
+            return fn(config, *arrays, interpret)
+
+        @call.def_vmap
+        def rule(axis_size, in_batched, *arrays):
+            arrays = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(arrays, in_batched)]
+            outs = call(*(a.reshape(-1, *a.shape[2:]) for a in arrays))  # nested vmaps fold again
+            outs = jax.tree.map(lambda o: o.reshape(axis_size, -1, *o.shape[1:]), outs)
+            return outs, jax.tree.map(lambda _: True, outs)
+
+        return call
+
+    @functools.wraps(fn)
+    def wrapper(config, *arrays):
+        *arrays, interpret = arrays
+        return folded(config, interpret)(*arrays)
+
+    return wrapper
 
 
 def _tile_spec(*block):
@@ -179,6 +209,7 @@ def _forward_kernel(config, feats_ref, count_ref, pix_ref, rgb_ref, depth_ref, t
     stop_ref[...] = stop
 
 
+@_fold_batch
 def _forward(config, feats_t, counts, pix_t, interpret):
     """feats_t [T, F, budget], counts [T, 1], pix_t [T, 2, P] -> rgb_t [T, 3, P], depth, trans, stop [T, P]."""
     num_tiles, F, budget = feats_t.shape
@@ -272,6 +303,7 @@ def _backward_kernel(
     lax.fori_loop(0, num_chunks, chunk, (T_final, g_T * T_final))
 
 
+@_fold_batch
 def _backward(config, feats_t, counts, pix_t, trans, stop, g_rgb_t, g_depth, g_trans, interpret):
     num_tiles, F, budget = feats_t.shape
     P = pix_t.shape[-1]

@@ -1,0 +1,139 @@
+"""Goal refinement (planning/refine.py), camera scaling and image downsampling."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from planning_fixtures import CSpaceBalls
+from vrrt_jax.camera import project, scale_camera
+from vrrt_jax.planning.objectives import ConfigurationGoal
+from vrrt_jax.planning.refine import RefineConfig, refine_goal
+from vrrt_jax.render.objective import downsample
+from vrrt_jax.robots import get_robot
+
+D = 4
+
+
+def free_space(centers=((10.0, 10.0, 10.0, 10.0),), radii=(0.1,)):
+    return CSpaceBalls(jnp.asarray(centers, jnp.float32), jnp.asarray(radii, jnp.float32),
+                       -jnp.ones(D, jnp.float32), jnp.ones(D, jnp.float32))
+
+
+def test_refine_equals_optax_adam_and_keeps_the_best_iterate():
+    goal = jnp.asarray([0.3, -0.2, 0.1, 0.05], jnp.float32)
+    q0 = goal + jnp.asarray([0.05, -0.04, 0.03, 0.02], jnp.float32)
+    config = RefineConfig(steps=30, learning_rate=1e-3)
+    ref = jax.jit(refine_goal, static_argnums=0)(config, ConfigurationGoal(goal), free_space(), q0)
+    # The oracle: optax's Adam, step by step (nothing reaches a limit here).
+    opt, objective = optax.adam(1e-3), ConfigurationGoal(goal)
+    q, state, losses, iterates = q0, opt.init(q0), [], []
+    for _ in range(config.steps + 1):
+        iterates.append(q)
+        losses.append(float(objective.value(q)))
+        u, state = opt.update(jax.grad(objective.value)(q), state, q)
+        q = optax.apply_updates(q, u)
+    best = int(np.argmin(losses))
+    assert bool(ref.accepted)
+    np.testing.assert_allclose(ref.q, iterates[best], atol=1e-6)
+    np.testing.assert_allclose(ref.loss, losses[best], rtol=1e-5)
+    assert float(ref.loss) < float(ref.loss_before) == pytest.approx(losses[0])
+    assert float(ref.moved) == pytest.approx(float(jnp.max(jnp.abs(ref.q - q0))))
+
+
+def test_refine_stays_within_limits():
+    goal = jnp.asarray([1.5, 0.0, 0.0, 0.0], jnp.float32)  # outside the upper limit of 1 on joint 0
+    q0 = jnp.asarray([0.97, 0.0, 0.0, 0.0], jnp.float32)
+    ref = refine_goal(RefineConfig(steps=40, learning_rate=5e-3), ConfigurationGoal(goal), free_space(), q0)
+    assert bool(ref.accepted)
+    assert float(ref.q[0]) == pytest.approx(1.0)
+    assert np.all(np.asarray(ref.q) <= 1.0) and np.all(np.asarray(ref.q) >= -1.0)
+
+
+def test_refine_rejects_a_colliding_segment_and_a_rising_loss():
+    goal = jnp.zeros(D, jnp.float32)
+    q0 = jnp.asarray([0.1, 0.0, 0.0, 0.0], jnp.float32)
+    config = RefineConfig(steps=60, learning_rate=3e-3)
+    # A ball between q0 and the goal: the polished pose lies past it.
+    blocked = free_space(centers=((0.05, 0.0, 0.0, 0.0),), radii=(0.01,))
+    ref = refine_goal(config, ConfigurationGoal(goal), blocked, q0)
+    assert not bool(ref.accepted)
+    np.testing.assert_array_equal(ref.q, q0)
+    assert float(ref.loss) == float(ref.loss_before) and float(ref.moved) == 0.0
+    # Already at the minimum: nothing is lower, nothing changes.
+    at_goal = refine_goal(config, ConfigurationGoal(goal), free_space(), goal)
+    assert not bool(at_goal.accepted)
+    np.testing.assert_array_equal(at_goal.q, goal)
+
+
+def test_refine_config_rejects_nonsense():
+    for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0)):
+        with pytest.raises(ValueError):
+            RefineConfig(**bad)
+
+
+def test_scale_camera_scales_projections_and_matches_the_robot_camera():
+    robot = get_robot("panda")
+    small, big = robot.camera(48), robot.camera(96)
+    scaled = scale_camera(small, 2)
+    assert (scaled.width, scaled.height) == (96, 96)
+    for field in ("fx", "fy", "cx", "cy", "T_cam_world"):
+        np.testing.assert_allclose(getattr(scaled, field), getattr(big, field), rtol=1e-6, atol=1e-6)
+    points = jnp.asarray(np.random.default_rng(0).uniform(-0.5, 0.5, (20, 3)) + [0.3, 0.0, 0.5], jnp.float32)
+    uv_small, _ = project(small, points)
+    uv_scaled, _ = project(scaled, points)
+    np.testing.assert_allclose(uv_scaled, 2 * uv_small, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="whole image size"):
+        scale_camera(small, 1.3)
+
+
+def test_downsample_is_the_mean_of_each_block():
+    rng = np.random.default_rng(1)
+    img = rng.uniform(size=(2, 6, 9, 3)).astype(np.float32)
+    out = downsample(img, 3)
+    assert out.shape == (2, 2, 3, 3)
+    for v in range(2):
+        for i in range(2):
+            for j in range(3):
+                np.testing.assert_allclose(out[v, i, j], img[v, 3 * i:3 * i + 3, 3 * j:3 * j + 3].mean(axis=(0, 1)),
+                                           rtol=1e-6)
+    mask = rng.uniform(size=(6, 9)).astype(np.float32)
+    np.testing.assert_allclose(downsample(mask, 3, channels=False), downsample(mask[..., None], 3)[..., 0])
+    np.testing.assert_array_equal(downsample(img, 1), img)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        downsample(img, 4)
+
+
+def test_planner_refines_on_the_full_size_goal():
+    """Search at 16², polish at 32² against a goal the same Gaussians rendered at 32²."""
+    from visual_fixtures import SIZE, tiny_planner
+    from vrrt_jax.api import Planner, PlanningError
+    from vrrt_jax.kinematics import make_kinematics
+    from vrrt_jax.render.gaussians import render_q
+
+    robot, rg, small = tiny_planner()
+    planner = Planner(robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
+                      refine_size=2 * SIZE, refine=RefineConfig(steps=40, learning_rate=3e-3))
+    q_goal = np.clip(robot.q_start + np.array([0.15, -0.1, 0.12, 0.0, 0.0, 0.0]), robot.lower, robot.upper)
+    cam = robot.camera(2 * SIZE)
+    goal = np.asarray(render_q(rg, make_kinematics(robot), jnp.asarray(q_goal, jnp.float32), cam,
+                               jnp.ones(3), planner.raster).rgb)
+    with pytest.raises(ValueError, match="goal image"):
+        planner.plan(goal[:SIZE, :SIZE], seed=0)  # the search size, not the goal size
+    out = planner.plan(goal, seed=0, true_goal=q_goal)
+    ref = out.refinement
+    assert ref is not None and ref["size"] == 2 * SIZE
+    assert ref["loss"] <= ref["loss_before"]
+    np.testing.assert_allclose(out.path[-1], out.final_q)
+    assert out.path_collision_free
+    assert np.all(out.final_q >= robot.lower) and np.all(out.final_q <= robot.upper)
+    # Six iterations at 16² leave the best node well short of the goal: the polish must move it.
+    assert ref["accepted"] and ref["moved"] > 0 and ref["loss"] < ref["loss_before"]
+    np.testing.assert_allclose(out.path[-2], np.asarray(out.result.tree.q[int(out.result.best_node)]), atol=1e-6)
+    steps = np.linalg.norm(np.diff(out.path, axis=0), axis=1).sum()
+    assert out.path_length == pytest.approx(steps, rel=1e-4)
+    with pytest.raises(PlanningError, match="refine_size"):
+        Planner(robot, rg, size=SIZE, config=small.config, checker=small.checker, refine_size=SIZE + 5)
