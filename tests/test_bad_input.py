@@ -570,6 +570,8 @@ def test_cli_plan_errors(capsys, tmp_path, files):
     cli_error(capsys, tmp_path, [*base, "--goal-image", files["gray.png"]], r"--goal-image: expected an RGB image")
     cli_error(capsys, tmp_path, [*base, "--goal-image", files["wide.png"]], r"--goal-image: the default camera is square")
     cli_error(capsys, tmp_path, [*base, *goal, "--size", 32], r"--goal-image is 16x16 but --size is 32")
+    for search in (12, 32, 4):
+        cli_error(capsys, tmp_path, [*base, *goal, "--search-size", search], r"--search-size must divide .* 16")
     cli_error(capsys, tmp_path, [*base, *goal, "--start", "1,2"], r"--start: ur5e has 6 planning joints")
     cli_error(capsys, tmp_path, [*base, *goal, "--start", "0,0,0,0,0,9"], r"--start: joint wrist_3_joint .* outside")
     cli_error(capsys, tmp_path, [*base, *goal, "--start", "0,0,x"], r"--start: expected comma-separated numbers")

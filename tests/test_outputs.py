@@ -178,3 +178,14 @@ def test_vrrt_plot_redraws_from_saved_arrays(plan_dir, tmp_path):
 
 def test_no_temporary_files_left(plan_dir):
     assert not [p for p in os.listdir(plan_dir) if ".tmp" in p]
+
+
+def test_search_size_plans_small_and_polishes_on_the_goal(plan_run, tmp_path):
+    """`vrrt plan --search-size 16` on a 32² goal: the tree searches at 16², the best pose is polished at 32²."""
+    assert main(plan_args(plan_run.root, tmp_path / "o", "--search-size", "16", "--quiet")) == 0
+    r = result(tmp_path / "o")
+    ref = r["refinement"]
+    assert ref["size"] == SIZE and ref["loss"] <= ref["loss_before"]
+    np.testing.assert_allclose(r["path"][-1], r["final_q"])
+    assert r["path_collision_free"]
+    assert "refinement" in result(plan_run.dir) and result(plan_run.dir)["refinement"] is None

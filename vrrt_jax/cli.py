@@ -272,10 +272,14 @@ def cmd_plan(args) -> int:
         raise CliError(f"--goal-image: the default camera is square; got {goal.shape[1]}x{goal.shape[0]}")
     if args.size is not None and args.size != size:
         raise CliError(f"--goal-image is {size}x{size} but --size is {args.size}")
+    search = size if args.search_size is None else args.search_size
+    if not (8 <= search <= size and size % search == 0):
+        raise CliError(f"--search-size must divide the goal image size {size} (and be at least 8), got {search}")
     start = parse_q(args.start, robot, "--start") if args.start else None
     scene = load_scene(args.scene, robot)
     config, params = planner_settings(args)
-    planner = Planner(robot, load_gaussians(robot, args.model), size=size, config=config, params=params)
+    planner = Planner(robot, load_gaussians(robot, args.model), size=search, config=config, params=params,
+                      refine_size=size if search < size else None)
     out = planner.plan(goal, q_start=start, scene=scene, seed=args.seed, progress=not args.quiet)
     summary = write_plan_outputs(args.out, robot, scene, robot.camera(size), goal, out, plots=args.plots,
                                  progress=not args.quiet)
@@ -376,6 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", help="scene JSON with the obstacles")
     s.add_argument("--model", help="Gaussian checkpoint (.npz); default: the shipped one")
     s.add_argument("--size", type=int, help="expected goal image size (px)")
+    s.add_argument("--search-size", type=int, help="search on the goal image area-averaged to this size (it must "
+                   "divide the goal's size), then polish the best pose on the full image (default: search at full size)")
     s.add_argument("--out", required=True, help="output folder")
     planner_flags(s)
     s.set_defaults(fn=cmd_plan)
