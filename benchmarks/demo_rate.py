@@ -59,7 +59,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     settings = default_settings(args.size)
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
-                  "seeds": args.seeds, "loadavg_start": os.getloadavg()})
+                  "seeds": args.seeds, "loadavg_start": os.getloadavg(),
+                  "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})
     runs = []
     for name in args.robots.split(","):
         robot = get_robot(name)

@@ -51,8 +51,9 @@ def default_settings(size: int | None = None) -> DemoSettings:
     # it early (Panda seed 0: stopped after 36 iterations at 0.17 rad; 150
     # iterations reached 0.025 rad).
     # At 96^2 the shipped models' loss minimum lies 0.03-0.12 rad (Panda),
-    # 0.03-0.06 rad (Fetch) from the true pose: the goal comes at 192^2 and
-    # the best node is polished there.
+    # 0.03-0.06 rad (Fetch) from the true pose, at 192^2 0.02-0.03 rad
+    # (benchmarks/model_bias.py): the goal comes at 192^2 and the best node is
+    # polished there.
     size = size or 96
     return DemoSettings(
         size,

@@ -2,8 +2,9 @@
 
 The tree search can run at a reduced image size (the CPU demo searches at
 96²) where the fitted Gaussians' loss minimum sits a few hundredths of a
-radian from the true pose (Panda at 96²: 0.03-0.12 rad mean drift of Adam
-started at the true goal; at 160²: 0.01-0.03 rad). ``refine_goal`` starts at
+radian from the true pose (Adam started at the true goal drifts 0.03-0.12 rad
+for the Panda at 96², 0.02-0.03 rad at 192²;
+``benchmarks/results/model_bias_cpu.md``). ``refine_goal`` starts at
 the best node, runs Adam on the loss against the goal image at full size
 (limits enforced by projection) and keeps the lowest-loss iterate. It is
 accepted only if it lowers the full-size loss and the straight segment from
