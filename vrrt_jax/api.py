@@ -266,7 +266,7 @@ class Planner:
             step = float(jnp.linalg.norm(ref.q - result.final_q))
             result = result._replace(path=result.path.at[n:].set(ref.q), path_points=jnp.asarray(n + 1),
                                      path_length=result.path_length + step, final_q=ref.q)
-        report = dict(accepted=accepted, size=[c.height for c in self.refine_cameras][0],
+        report = dict(accepted=accepted, size=self.refine_cameras[0].height,
                       loss_before=float(ref.loss_before), loss=float(ref.loss) if accepted else float(ref.loss_before),
                       moved=float(ref.moved) if accepted else 0.0, seconds=seconds)
         return report, result, compile_s
