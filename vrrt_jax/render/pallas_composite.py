@@ -132,8 +132,9 @@ def _fold_batch(fn):
         return call
 
     @functools.wraps(fn)
-    def wrapper(config, *arrays):
-        *arrays, interpret = arrays
+    def wrapper(config, *arrays, interpret=None):
+        if interpret is None:  # fn's signature: interpret is the last positional argument
+            *arrays, interpret = arrays
         return folded(config, interpret)(*arrays)
 
     return wrapper
