@@ -23,16 +23,11 @@ import numpy as np
 import optax
 
 import vrrt_jax  # noqa: F401
+from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
+from vrrt_jax.bench.gradient import joint_visibility
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 
 STEP = 0.05  # rad, finite-difference step per joint
-
-
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = (int(x) for x in text.split("-"))
-        return list(range(a, b + 1))
-    return [int(x) for x in text.split(",")]
 
 
 def measure(robot, seed: int, sizes: list[int], steps: int, learning_rate: float) -> list[dict]:
@@ -53,9 +48,8 @@ def measure(robot, seed: int, sizes: list[int], steps: int, learning_rate: float
     for size in sizes:
         camera = robot.camera(size)
         with MujocoRenderer(robot, width=size, height=size) as r:
-            goal = r.render(q_goal, camera, depth=False).rgb.astype(np.float64)
-            steps_q = [q_goal + STEP * e for e in np.eye(robot.dof)]
-            mujoco_change = [float(np.mean((r.render(q, camera, depth=False).rgb - goal) ** 2)) for q in steps_q]
+            goal = r.render(q_goal, camera, depth=False).rgb
+        mujoco_change = joint_visibility(robot, size, delta=STEP, poses=[q_goal]).tolist()
         value_and_grad = jax.jit(visual_goal(gaussians, kinematics, camera, goal).value_and_grad)
         q = jnp.asarray(q_goal, jnp.float32)
         opt = optax.adam(learning_rate)

@@ -95,15 +95,18 @@ def gradient_trials(robot: Robot, gaussians, n_trials: int, settings: GradientTr
                 reached=reached, rate=float(reached.mean()), settings=dataclasses.asdict(settings))
 
 
-def joint_visibility(robot: Robot, size: int, n_poses: int = 4, delta: float = 0.1, *, seed: int = 0) -> np.ndarray:
+def joint_visibility(robot: Robot, size: int, n_poses: int = 4, delta: float = 0.1, *, seed: int = 0,
+                     poses=None) -> np.ndarray:
     """[d] mean squared change of MuJoCo's image (default camera, ``size``²,
     white background) when one joint moves ``delta`` rad, averaged over
-    ``n_poses`` held-out poses: the signal an image loss has for each joint.
-    Compare with a model's loss at the true goal (its error floor)."""
+    ``poses`` [n, d] (default: ``n_poses`` held-out poses): the signal an image
+    loss has for each joint. Compare with a model's loss at the true goal (its
+    error floor)."""
     from vrrt_jax.render.mujoco import MujocoRenderer
 
     cam = robot.camera(size)
-    poses = heldout_poses(robot, n_poses, seed=seed)
+    poses = heldout_poses(robot, n_poses, seed=seed) if poses is None else np.asarray(poses, np.float64)
+    n_poses = len(poses)
     out = np.zeros(robot.dof)
     with MujocoRenderer(robot, width=size, height=size) as r:
         for q in poses:
