@@ -239,6 +239,43 @@ def test_vmap_over_problems_matches_single():
     assert int(many.tree.count[1]) == int(one.tree.count)
 
 
+def test_each_node_takes_its_gradient_step_once():
+    """A node's exploitation child is deterministic: a second one would be a copy (exploit_once)."""
+    problem, q_goal = ball_problem(d=7, goal=1.5)
+    cfg = PlannerConfig(capacity=2048, batch_size=32, frontier_size=100, history_length=64, shortcut_attempts=10)
+    params = PlannerParams(max_iterations=60, stop_tolerance=-1.0)
+    runs = {once: jax.tree.map(np.asarray, plan_jit(dataclasses.replace(cfg, exploit_once=once), params, problem,
+                                                    jax.random.key(0))) for once in (True, False)}
+    for once, r in runs.items():
+        n = int(r.tree.count)
+        q, kind, origin = r.tree.q[:n], r.tree.kind[:n], r.tree.origin[:n]
+        distinct = len(np.unique(np.round(q, 6), axis=0))
+        most_exploit_children = np.bincount(origin[kind == EXPLOIT]).max()
+        if once:
+            assert most_exploit_children == 1 and distinct == n
+        else:  # the plain rule: the best nodes are exploited again and again, their children repeat
+            assert most_exploit_children > 1 and distinct < n
+    err = {once: np.abs(r.final_q - np.asarray(q_goal)).mean() for once, r in runs.items()}
+    assert err[True] < err[False]
+
+
+def test_render_chunk_plans_the_same_tree_under_vmap():
+    """Evaluating the new nodes a few at a time (lax.map) changes memory, not the plan."""
+    p1, _ = ball_problem(goal=1.0)
+    p2, _ = ball_problem(goal=1.4)
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p2)
+    keys = jax.random.split(jax.random.key(0), 2)
+    params = PlannerParams(max_iterations=20)
+    whole = jax.jit(jax.vmap(lambda p, k: plan(CFG, params, p, k)))(batch, keys)
+    chunked_cfg = dataclasses.replace(CFG, render_chunk=5)  # 16 expansions: chunks of 5, 5, 5 and 1
+    chunked = jax.jit(jax.vmap(lambda p, k: plan(chunked_cfg, params, p, k)))(batch, keys)
+    np.testing.assert_array_equal(np.asarray(chunked.tree.count), np.asarray(whole.tree.count))
+    np.testing.assert_allclose(np.asarray(chunked.tree.q), np.asarray(whole.tree.q), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(chunked.tree.loss), np.asarray(whole.tree.loss), rtol=1e-6)
+    with pytest.raises(ValueError, match="render_chunk"):
+        PlannerConfig(batch_size=16, render_chunk=17)
+
+
 def test_hint_steers_toward_hint():
     problem, q_goal = ball_problem(wall=False, hint=jnp.full(3, 0.69282))
     r = plan_jit(CFG, PlannerParams(max_iterations=60, hint_ratio=1.0, alpha=0.0), problem, jax.random.key(0))

@@ -57,6 +57,10 @@ BASE_PARAMS: dict[str, Any] = {}
 BASE_DESCENT: dict[str, Any] = {}
 BASE_RRT: dict[str, Any] = {}
 HINT_RATIO = 0.1
+# PlannerConfig fields that change memory use, not results (tests/test_planning.py plans the same
+# tree with and without them): left out of the recorded settings and their hash, so a run can be
+# resumed with another value (``vrrt bench run --set config.render_chunk=8``).
+MEMORY_ONLY_CONFIG = ("render_chunk",)
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(PlannerConfig)}
 _PARAM_FIELDS = {f.name for f in dataclasses.fields(PlannerParams)}
@@ -116,7 +120,10 @@ class Method:
         """Every resolved setting (JSON-able), as recorded with each result."""
         out: dict[str, Any] = {"kind": self.kind}
         if "config" in self.groups():
-            out["config"] = dataclasses.asdict(self.planner_config())
+            config = dataclasses.asdict(self.planner_config())
+            for name in MEMORY_ONLY_CONFIG:  # how much is evaluated at once, not what: the same results
+                config.pop(name)
+            out["config"] = config
         if self.kind == "vrrt":
             out["params"] = _plain(dataclasses.asdict(self.planner_params()))
         if self.kind in ("dr_robot", "prof_robot", "dr_robot_rrt_star"):

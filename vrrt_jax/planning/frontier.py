@@ -19,13 +19,18 @@ from vrrt_jax.planning.tree import Tree
 FRONTIER_STRATEGIES = ("geometric", "uniform", "topk")
 
 
-def frontier(tree: Tree, size: int) -> tuple[jax.Array, jax.Array]:
-    """The ``size`` best nodes by loss: (indices [M] ascending by loss, m [] valid count)."""
+def frontier(tree: Tree, size: int, exclude: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """The ``size`` best nodes by loss: (indices [M] ascending by loss, m [] valid count).
+
+    exclude: optional [C] bool, nodes left out (``m`` counts only the others).
+    """
     size = min(size, tree.capacity)
-    loss = jnp.where(tree.valid, tree.loss, jnp.inf)
-    loss = jnp.where(jnp.isnan(loss), jnp.inf, loss)
+    member = tree.valid & ~jnp.isnan(tree.loss)
+    if exclude is not None:
+        member = member & ~exclude
+    loss = jnp.where(member, tree.loss, jnp.inf)
     _, idx = jax.lax.top_k(-loss, size)
-    return idx.astype(jnp.int32), jnp.minimum(tree.count, size)
+    return idx.astype(jnp.int32), jnp.minimum(jnp.sum(member), size).astype(jnp.int32)
 
 
 def sample_geometric_rank(key: jax.Array, kappa: jax.Array, m: jax.Array, shape=()) -> jax.Array:

@@ -64,6 +64,19 @@ class PlannerConfig:
     progress_every: report (iteration, best loss, tree size) to the host every
       this many iterations through ``planning.progress`` (a
       ``jax.debug.callback``); 0, the default, compiles no callback at all.
+    exploit_once: a node takes its inertial gradient step once. The step is
+      deterministic (the node's cached gradient and inherited optimizer
+      state), so a second one only duplicates the first child: without this
+      rule, 150 iterations on a 7-joint test problem left 2,024 distinct
+      configurations among 4,425 nodes and 6 among the 200 of the frontier.
+      Exploiting slots then draw their parent from the frontier of nodes not
+      yet exploited, and a slot whose parent was exploited already (a
+      nearest-node parent, or one drawn twice in a batch) explores around it
+      instead. The paper does not say; False gives the plain rule.
+    render_chunk: render the ``batch_size`` new nodes of an iteration this
+      many at a time (``lax.map``) instead of all at once; 0, the default,
+      renders all at once. Bounds memory: at 480² the 32 x 32 renders of 32
+      problems planned at once need 86 GiB, more than an H100 has.
     """
 
     capacity: int = 4096
@@ -77,6 +90,8 @@ class PlannerConfig:
     shortcut_points: int = 64
     history_length: int = 2048
     progress_every: int = 0
+    exploit_once: bool = True
+    render_chunk: int = 0
 
     def __post_init__(self):
         if self.frontier_strategy not in frontier_lib.FRONTIER_STRATEGIES:
@@ -92,6 +107,8 @@ class PlannerConfig:
             raise ValueError("edge_points and shortcut_points must be at least 2")
         if self.progress_every < 0:
             raise ValueError(f"progress_every must be >= 0 (0: no progress reports), got {self.progress_every}")
+        if not 0 <= self.render_chunk <= self.batch_size:
+            raise ValueError(f"render_chunk must be in [0, batch_size={self.batch_size}] (0: all at once), got {self.render_chunk}")
 
 
 @jax.tree_util.register_dataclass
@@ -250,20 +267,44 @@ def _expand(config: PlannerConfig, params: PlannerParams, problem: Problem, tree
     q_explore = steer(tree.q[p_explore], target, params.step_size)
 
     # Exploitation: inertial gradient step from the parent's cached gradient.
-    p_exploit = jnp.where(from_frontier, front_node, nearest(tree, q_rand))
+    exploit_front = front_node
+    k_open, k_around = jax.random.split(keys[5])
+    if config.exploit_once:
+        exploited = exploited_nodes(tree)
+        open_idx, m_open = frontier_lib.frontier(tree, config.frontier_size, exclude=exploited)
+        open_rank = frontier_lib.sample_ranks(k_open, config.frontier_strategy, params.kappa, jnp.maximum(m_open, 1),
+                                              params.top_k, (B,))
+        exploit_front = jnp.where(m_open > 0, open_idx[open_rank], front_node)
+    p_exploit = jnp.where(from_frontier, exploit_front, nearest(tree, q_rand))
     parent_state = jax.tree.map(lambda x: x[p_exploit], tree.opt_state)
     q_exploit, state_exploit = jax.vmap(lambda s, g, q: optimizers.step(config.optimizer, params, s, g, q))(
         parent_state, tree.grad[p_exploit], tree.q[p_exploit]
     )
     hints = (~explores) & problem.has_hint & (jax.random.uniform(keys[4], (B,)) < params.hint_ratio)
     q_hint = steer(tree.q[front_node], jnp.broadcast_to(problem.hint, (B, d)), params.step_size)
+    exploits = ~explores & ~hints
+    if config.exploit_once:
+        # A second step from the same node would repeat its first child: explore around it instead.
+        earlier = (p_exploit[:, None] == p_exploit[None, :]) & exploits[None, :] & (slot[None, :] < slot[:, None])
+        repeat = exploits & (exploited[p_exploit] | jnp.any(earlier, axis=1))
+        around = steer(tree.q[p_exploit], tree.q[p_exploit] + _uniform_in_ball(k_around, B, d, params.rho), params.step_size)
+        q_explore = jnp.where(repeat[:, None], around, q_explore)
+        p_explore = jnp.where(repeat, p_exploit, p_explore)
+        explores = explores | repeat
+        exploits = exploits & ~repeat
 
     q_new = jnp.where(explores[:, None], q_explore, jnp.where(hints[:, None], q_hint, q_exploit))
     parent = jnp.where(explores, p_explore, jnp.where(hints, front_node, p_exploit))
     zero = optimizers.zero_like_batch(config.optimizer, params, q_new)
-    state = optimizers.select_state(explores | hints, zero, state_exploit)
+    state = optimizers.select_state(~exploits, zero, state_exploit)
     kind = jnp.where(explores, EXPLORE, jnp.where(hints, HINT, EXPLOIT)).astype(jnp.int32)
     return q_new, parent, state, kind
+
+
+def exploited_nodes(tree: Tree) -> jax.Array:
+    """[C] bool: nodes that already have an exploitation child (a node made by their gradient step)."""
+    made = tree.valid & (tree.kind == EXPLOIT)
+    return jnp.zeros(tree.capacity, bool).at[jnp.where(made, tree.origin, tree.capacity)].set(True, mode="drop")
 
 
 def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, carry: _Carry) -> _Carry:
@@ -279,7 +320,10 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     safe_q = jnp.where(finite[:, None], q_new, tree.q[parent])
     keep = in_limits & moved & finite & edge_free(tree.q[parent], safe_q)
 
-    loss, grad = jax.vmap(problem.objective.value_and_grad)(safe_q)
+    if 0 < config.render_chunk < config.batch_size:
+        loss, grad = jax.lax.map(problem.objective.value_and_grad, safe_q, batch_size=config.render_chunk)
+    else:
+        loss, grad = jax.vmap(problem.objective.value_and_grad)(safe_q)
     keep = keep & jnp.isfinite(loss) & jnp.all(jnp.isfinite(grad), axis=-1)
 
     origin = parent
