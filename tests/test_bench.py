@@ -54,6 +54,10 @@ def test_overrides_route_to_groups_and_errors_name_the_setting():
     v = M.METHODS["vrrt"].with_overrides({"learning_rate": 0.1, "alpha": 0.02})  # descent field: ignored by vrrt
     assert v.planner_params().alpha == 0.02 and not v.descent
     assert v.settings_hash() != M.METHODS["vrrt"].settings_hash()
+    # Rendering fewer nodes at once changes memory, not results: the same settings, a run can resume.
+    chunked = M.METHODS["vrrt"].with_overrides({"render_chunk": 8})
+    assert chunked.planner_config().render_chunk == 8 and "render_chunk" not in chunked.settings()["config"]
+    assert chunked.settings_hash() == M.METHODS["vrrt"].settings_hash()
     with pytest.raises(ValueError, match="--set: unknown setting 'capacty'"):
         M.METHODS["vrrt"].with_overrides({"capacty": 3})
     with pytest.raises(ValueError, match="--set: unknown setting 'params.capacity'"):
@@ -385,3 +389,14 @@ def test_resize_image_keeps_content():
     small = resize_image(img, 48)
     assert small.shape == (48, 48, 3) and small[:24].min() == 1.0 and small[24:].max() == 0.0
     assert resize_image(img, 128).shape == (128, 128, 3)
+
+
+def test_report_refuses_to_average_runs_of_other_settings(tmp_path):
+    a = [dict(r, settings_hash="aaaa") for r in synthetic_records()]
+    write_jsonl(tmp_path / "a.jsonl", a)
+    other = dict(a[2], task_id="t9", settings_hash="bbbb")  # vrrt on ur5e at another setting (e.g. stop rule)
+    write_jsonl(tmp_path / "b.jsonl", [other])
+    with pytest.raises(ValueError, match="records of vrrt on ur5e have 2 different settings"):
+        report.load_records([str(tmp_path)])
+    records, _ = report.load_records([str(tmp_path / "a.jsonl")])  # one setting: fine
+    assert len(records) == len(a) and all("_file" not in r for r in records)

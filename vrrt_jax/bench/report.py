@@ -83,10 +83,23 @@ def load_records(paths: Sequence[str] | None = None, *, device: str | None = Non
             if device is not None and r.get("device") != device:
                 continue
             n_read += 1
-            keyed[(r["task_id"], r["method"], int(r.get("seed", 0)))] = r
+            keyed[(r["task_id"], r["method"], int(r.get("seed", 0)))] = dict(r, _file=f)
     if not keyed:
         raise ValueError(f"--device: no records of device {device!r} (the results have: {', '.join(sorted(found))})")
     records = list(keyed.values())
+    # One table row is one (method, robot) under one setting: refuse to average runs of other settings
+    # (image size, stop rule, model, ...), as the runner refuses to resume into them.
+    hashes: dict[tuple, dict] = {}
+    for r in records:
+        if r.get("settings_hash") is not None:
+            hashes.setdefault((r["method"], r["robot"]), {}).setdefault(r["settings_hash"], r.get("_file"))
+    for (method, robot), by_hash in sorted(hashes.items()):
+        if len(by_hash) > 1:
+            where = "; ".join(f"{h} in {f}" for h, f in by_hash.items())
+            raise ValueError(f"--results: records of {method} on {robot} have {len(by_hash)} different settings ({where}); "
+                             "report them separately (--results FILE) or move the other runs out of the folder")
+    for r in records:
+        r.pop("_file", None)
     devices = sorted({str(r.get("device")) for r in records})
     return records, {"files": files, "read": n_read, "duplicates_dropped": n_read - len(records), "devices": devices}
 
