@@ -2,13 +2,15 @@
 
     python benchmarks/bench_planner.py [--robots panda,ur5e,fetch] [--sizes 480,240] [--batches 1,8,32]
                                        [--iterations 200] [--models DIR] [--compositor xla|pallas]
+                                       [--render-chunk K]
 
 Problems are demo-style: a generated scene, a goal about 1 rad from the start
 with a collision-free straight segment (C MuJoCo, meshes), its MuJoCo image.
 For each robot, size and number of problems planned at once (``jax.vmap``
 over problems), the planner runs a fixed number of iterations (the stop rule
 off) so iterations per second are comparable; then one run with the paper's
-stop rule reports time to stop and success. Writes
+stop rule reports time to stop and success. A measurement that runs out of
+device memory is recorded as such (``--render-chunk`` bounds it). Writes
 ``benchmarks/results/planner_<device>.json`` and ``.md``.
 """
 
@@ -53,6 +55,18 @@ def make_problems(robot, planner: Planner, n: int, size: int, seed: int = 0):
     return problems, np.stack(goals)
 
 
+def compiled_temp_gib(compiled) -> float | None:
+    """The compiled plan's temporary buffers (GiB), as XLA reports them (None if it does not)."""
+    try:
+        return compiled.memory_analysis().temp_size_in_bytes / 2**30
+    except (AttributeError, NotImplementedError, RuntimeError):
+        return None
+
+
+def _gib(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--robots", default="panda,ur5e,fetch")
@@ -64,10 +78,12 @@ def main(argv=None):
     p.add_argument("--capacity", type=int, default=8192, help="tree capacity (nodes)")
     p.add_argument("--compositor", choices=("xla", "pallas"), default="xla",
                    help="the rasterizer's compositor (RasterConfig.compositor) in the planner")
+    p.add_argument("--render-chunk", type=int, default=0,
+                   help="PlannerConfig.render_chunk: new nodes rendered at once per problem (0: all)")
     p.add_argument("--time-limit", type=float, default=float("inf"),
                    help="seconds; no new measurement starts after this (results so far are written)")
     args = p.parse_args(argv)
-    config = PlannerConfig(capacity=args.capacity, batch_size=32, history_length=1024)
+    config = PlannerConfig(capacity=args.capacity, batch_size=32, history_length=1024, render_chunk=args.render_chunk)
     rows, results = [], []
     t_start = time.perf_counter()
     meta = stamp({"config": dataclasses.asdict(config), "fixed_iterations": args.iterations,
@@ -78,7 +94,7 @@ def main(argv=None):
         md = ("# Planner speed\n\n" + markdown_stamp(meta) + "\nFixed iteration count (stop rule off), "
               "problems planned at once with jax.vmap.\n\n"
               + markdown_table(["robot", "size", "problems", "iterations", "s (batch)", "s / problem",
-                                "iterations / s (all)", "compile s"], rows))
+                                "iterations / s (all)", "compile s", "temp memory (GiB)"], rows))
         stop_rows = [[r["robot"], r["size"], r["iterations"], r["stop_reason"], f"{r['seconds']:.2f}",
                       f"{r['mean_joint_error']:.3f}"] for r in results if r.get("stop_rule")]
         md += "\nWith the paper's stop rule (one problem):\n\n" + markdown_table(
@@ -103,18 +119,30 @@ def main(argv=None):
                     break
                 batch = jax.tree.map(lambda *xs: jnp.stack(xs), *problems[:b])
                 keys = jax.random.split(jax.random.key(0), b)
-                f = jax.jit(jax.vmap(lambda pr, k: plan(config, fixed, pr, k)))
                 t0 = time.perf_counter()
-                jax.block_until_ready(f(batch, keys))
+                f = jax.jit(jax.vmap(lambda pr, k: plan(config, fixed, pr, k))).lower(batch, keys).compile()
                 compile_s = time.perf_counter() - t0
+                temp_gib = compiled_temp_gib(f)
+                try:
+                    jax.block_until_ready(f(batch, keys))  # warm-up
+                except jax.errors.JaxRuntimeError as e:  # out of device memory: say so and go on
+                    if "RESOURCE_EXHAUSTED" not in str(e):
+                        raise
+                    results.append(dict(robot=name, size=size, problems=b, error="out of memory", temp_gib=temp_gib,
+                                        compile_s=compile_s, message=str(e).splitlines()[0][:300]))
+                    rows.append([name, size, b, "-", "out of memory", "-", "-", f"{compile_s:.0f}", _gib(temp_gib)])
+                    print(" | ".join(str(c) for c in rows[-1]), flush=True)
+                    write()
+                    continue
                 t0 = time.perf_counter()
                 r = jax.block_until_ready(f(batch, keys))
                 dt = time.perf_counter() - t0
                 its = float(np.mean(np.asarray(r.iterations)))
                 results.append(dict(robot=name, size=size, problems=b, iterations=its, seconds=dt,
-                                    seconds_per_problem=dt / b, iterations_per_s=its * b / dt, compile_s=compile_s))
+                                    seconds_per_problem=dt / b, iterations_per_s=its * b / dt, compile_s=compile_s,
+                                    temp_gib=temp_gib))
                 rows.append([name, size, b, f"{its:.0f}", f"{dt:.2f}", f"{dt / b:.3f}", f"{its * b / dt:.1f}",
-                             f"{compile_s:.0f}"])
+                             f"{compile_s:.0f}", _gib(temp_gib)])
                 print(" | ".join(str(c) for c in rows[-1]), flush=True)
                 write()
             if out_of_time():
