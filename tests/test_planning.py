@@ -227,11 +227,15 @@ def test_no_recompile_for_new_problems_and_params():
     assert len(traces) == 1
 
 
+def two_problems():
+    """Two ball problems stacked along a leading problem axis, their keys, and the second problem alone."""
+    p1, _ = ball_problem(goal=1.0)
+    p2, _ = ball_problem(goal=1.4)
+    return jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p2), jax.random.split(jax.random.key(0), 2), p2
+
+
 def test_vmap_over_problems_matches_single():
-    p1, g1 = ball_problem(goal=1.0)
-    p2, g2 = ball_problem(goal=1.4)
-    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p2)
-    keys = jax.random.split(jax.random.key(0), 2)
+    batch, keys, p2 = two_problems()
     params = PlannerParams(max_iterations=25)
     many = jax.jit(jax.vmap(lambda p, k: plan(CFG, params, p, k)))(batch, keys)
     one = plan_jit(CFG, params, p2, keys[1])
@@ -261,10 +265,7 @@ def test_each_node_takes_its_gradient_step_once():
 
 def test_render_chunk_plans_the_same_tree_under_vmap():
     """Evaluating the new nodes a few at a time (lax.map) changes memory, not the plan."""
-    p1, _ = ball_problem(goal=1.0)
-    p2, _ = ball_problem(goal=1.4)
-    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p2)
-    keys = jax.random.split(jax.random.key(0), 2)
+    batch, keys, _ = two_problems()
     params = PlannerParams(max_iterations=20)
     whole = jax.jit(jax.vmap(lambda p, k: plan(CFG, params, p, k)))(batch, keys)
     chunked_cfg = dataclasses.replace(CFG, render_chunk=5)  # 16 expansions: chunks of 5, 5, 5 and 1

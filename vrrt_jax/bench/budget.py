@@ -36,13 +36,10 @@ def best_by_iteration(loss: np.ndarray, made_at: np.ndarray, valid: np.ndarray, 
     per_it[its[first]] = loss[order[first]]
     per_idx[its[first]] = order[first]
     best_loss = np.minimum.accumulate(per_it)
-    best_index = np.empty_like(per_idx)
-    cur = per_idx[0]
-    for t in range(n_iterations + 1):  # host-side, one tree: [n_iterations] steps
-        if t == 0 or per_it[t] < best_loss[t - 1]:  # a strictly lower loss: the new best (argmin keeps the first)
-            cur = per_idx[t]
-        best_index[t] = cur
-    return best_loss, best_index
+    # The best node changes only where an iteration's best is strictly lower (argmin keeps the first).
+    improved = per_it < np.r_[np.inf, best_loss[:-1]]
+    last_improvement = np.maximum.accumulate(np.where(improved, np.arange(n_iterations + 1), 0))
+    return best_loss, per_idx[last_improvement]
 
 
 def stop_iteration(best_loss: np.ndarray, tolerance: float, patience: int) -> int | None:
