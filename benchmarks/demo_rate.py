@@ -56,6 +56,7 @@ def main(argv=None):
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--size", type=int, help="image size (default: the demo's)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    p.add_argument("--tag", default="", help="suffix of the results file name (e.g. _panda)")
     args = p.parse_args(argv)
     settings = default_settings(args.size)
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
@@ -76,10 +77,10 @@ def main(argv=None):
                              iterations=r["iterations"], wall_seconds=wall, goal_loss=goal_loss, final_loss=final_loss))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
                   f"{r['stop_reason']} after {r['iterations']} iterations, {wall:.0f} s", flush=True)
-            write(args.out, meta, runs, settings.size)
+            write(args.out, meta, runs, settings.size, args.tag)
 
 
-def write(out_dir: str, meta: dict, runs: list[dict], size: int) -> None:
+def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") -> None:
     rows = []
     for name in dict.fromkeys(r["robot"] for r in runs):
         rs = [r for r in runs if r["robot"] == name]
@@ -94,7 +95,7 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int) -> None:
             "'Model prefers its answer': the image loss at the final pose is below the loss at the true goal.\n\n"
           + markdown_table(["robot", "success", "median error (rad)", "model prefers its answer",
                             "median wall time (s)", "worst (s)", "stop reasons"], rows))
-    write_results(os.path.join(out_dir, f"demo_rate_{device_name()}"), {**meta, "runs": runs}, md)
+    write_results(os.path.join(out_dir, f"demo_rate_{device_name()}{tag}"), {**meta, "runs": runs}, md)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,10 @@ One planning iteration expands a batch of ``B`` parents (paper Sec. 3):
   child starts from a zero optimizer state;
 * the other slots *exploit*: the parent (a frontier node, or the node nearest
   to a uniform sample) takes one optimizer step on its cached visual gradient,
-  and the child inherits the updated state (inertial gradient expansion);
+  and the child inherits the updated state (inertial gradient expansion).
+  That step is deterministic, so with ``exploit_once`` (default) a node takes
+  it once: exploiting slots draw from the frontier of nodes not yet
+  exploited, and a slot that would repeat a step explores around its parent;
   with a configuration hint, a share ``hint_ratio`` of them instead steers a
   frontier node toward the hint (paper Tab. 5; with the goal configuration as
   objective and hint this is RRT's goal bias);
