@@ -4,8 +4,8 @@
                                        [--size 96] [--capacity 8192] [--problems 4]
 
 Grows each task's tree with the stop rule off until the tree is full (or the
-iteration limit), with the
-benchmark's vRRT settings (``bench.methods`` ``vrrt``), then replays
+iteration limit), with the benchmark's vRRT settings (``bench.methods``
+``vrrt``), then replays
 (``bench.budget``) what every shorter budget and every stop tolerance would
 have returned: the best node, its mean joint error to the true goal, and the
 iteration at which the paper's rule (best loss moved less than the tolerance
@@ -42,6 +42,14 @@ from vrrt_jax.scene import Scene
 TOLERANCES = (1e-4, 1e-5, 1e-6, 1e-7)
 
 
+def select_tasks(dataset: str, robot: str, bins, per_bin: int, task_ids=None):
+    """The motion tasks given by id, or else the first ``per_bin`` of each bin."""
+    tasks = [t for t in load_tasks(dataset, [robot]) if t.kind == MOTION]
+    if task_ids:
+        return [t for t in tasks if t.task_id in task_ids]
+    return [t for b in bins for t in [u for u in tasks if u.bin == b][:per_bin]]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--dataset", required=True)
@@ -62,19 +70,16 @@ def main(argv=None):
     patience = int(params.patience)
     robot = get_robot(args.robot)
     planner = Planner(robot, size=args.size, config=config)
-    bins = [float(b) for b in args.bins.split(",")]
-    tasks = [t for t in load_tasks(args.dataset, [args.robot]) if t.kind == MOTION and t.bin in bins]
-    tasks = [t for b in bins for t in [u for u in tasks if u.bin == b][: args.per_bin]]
-    if args.tasks:
-        wanted = args.tasks.split(",")
-        tasks = [t for t in load_tasks(args.dataset, [args.robot]) if t.task_id in wanted]
+    tasks = select_tasks(args.dataset, args.robot, [float(b) for b in args.bins.split(",")], args.per_bin,
+                         args.tasks.split(",") if args.tasks else None)
     folder = os.path.join(args.dataset, args.robot)
     solve = jax.jit(jax.vmap(lambda pr, k: plan(config, params, pr, k)))
     loss_at = jax.jit(lambda pr, q: pr.objective.value(q))
     # Rejected proposals (limits, collisions) leave slots empty, so a tree fills after more than
     # capacity / batch_size iterations; a tree full before a budget is reported at its last iteration.
     budgets = [b for b in (50, 100, 150, 200, 300, 400, 500, 750, 1000) if b <= int(params.max_iterations)]
-    meta = stamp({"robot": args.robot, "exploit_once": config.exploit_once, "size": args.size, "config": dataclasses.asdict(config), "patience": patience,
+    meta = stamp({"robot": args.robot, "exploit_once": config.exploit_once, "size": args.size,
+                  "config": dataclasses.asdict(config), "patience": patience,
                   "dataset": os.path.abspath(args.dataset), "tolerances": TOLERANCES, "budgets": budgets})
     records = []
     t_start = time.perf_counter()
