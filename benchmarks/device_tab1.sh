@@ -1,24 +1,34 @@
 #!/usr/bin/env bash
-# Resume the committed Tab. 1 runs on a GPU within one device call (under 10 min).
+# Resume the committed Tab. 1 / Tab. 2 runs on a GPU within one device call (under 10 min).
 #   source benchmarks/device_setup.sh && VRRT_COMMIT=<sha> bash benchmarks/device_tab1.sh OUTDIR
-# Environment: ROBOTS (default panda), METHODS (default table1), SIZE (240), PER_BIN (20),
-# BATCH (32 problems per vmapped call), RUN_S (seconds after which no new batch starts, 360).
-# Each results file benchmarks/results/runs/tab1_<robot>_<size>.jsonl is copied to OUTDIR and
-# resumed there (finished tasks are skipped), so fetch OUTDIR's files back over the committed ones.
+# Environment: ROBOTS (default panda), KIND (motion: Tab. 1, default; pose: Tab. 2), METHODS
+# (default table1 or table2 by KIND), SIZE (240), PER_BIN (20), BATCH (32 problems per vmapped
+# call), RUN_S (seconds after which no new batch starts, 360).
+# Each results file benchmarks/results/runs/tab{1,2}_<robot>_<size>.jsonl is copied to OUTDIR
+# (unless an earlier invocation in the same call already put it there) and resumed there
+# (finished tasks are skipped), so fetch OUTDIR's files back over the committed ones.
 # Compilations go to a persistent cache, so a second call on the same warm machine skips them.
 set -uo pipefail
 out=${1:?output folder}
 mkdir -p "$out"
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/vrrt-jax-cache}
 size=${SIZE:-240}
+kind=${KIND:-motion}
+case $kind in
+  motion) table=tab1 methods=${METHODS:-table1} ;;
+  pose) table=tab2 methods=${METHODS:-table2} ;;
+  *) echo "KIND must be motion or pose, not $kind" >&2; exit 2 ;;
+esac
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for robot in $(echo "${ROBOTS:-panda}" | tr , ' '); do
-  name=tab1_${robot}_${size}
+  name=${table}_${robot}_${size}
   for ext in jsonl meta.json; do
-    [ -f "benchmarks/results/runs/$name.$ext" ] && cp "benchmarks/results/runs/$name.$ext" "$out/" && chmod u+w "$out/$name.$ext"
+    if [ ! -f "$out/$name.$ext" ] && [ -f "benchmarks/results/runs/$name.$ext" ]; then
+      cp "benchmarks/results/runs/$name.$ext" "$out/" && chmod u+w "$out/$name.$ext"
+    fi
   done
   timeout $(( ${RUN_S:-360} + 200 )) python -m vrrt_jax.cli bench run --dataset "benchmarks/data/bench_$robot" \
-    --out "$out/$name.jsonl" --methods "${METHODS:-table1}" --per-bin "${PER_BIN:-20}" --size "$size" \
+    --kind "$kind" --out "$out/$name.jsonl" --methods "$methods" --per-bin "${PER_BIN:-20}" --size "$size" \
     --problems-per-batch "${BATCH:-32}" --time-limit "${RUN_S:-360}" --quiet --json 2>&1 \
     | grep -v "Warning\|^[WI][0-9]" | tail -c 1500
 done
