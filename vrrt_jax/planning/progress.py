@@ -46,11 +46,11 @@ def report(iteration, best_loss, tree_size) -> None:
 
 
 def emit(every: int, iteration: jax.Array, best_loss: jax.Array, tree_size: jax.Array) -> None:
-    """Traced side: report every ``every`` iterations (``every`` static; 0 emits nothing)."""
+    """Traced side: report every ``every`` iterations (``every`` static; 0 emits nothing; iteration 0 never)."""
     if every <= 0:
         return
     jax.lax.cond(
-        iteration % every == 0,
+        (iteration > 0) & (iteration % every == 0),
         lambda: jax.debug.callback(report, iteration, best_loss, tree_size),
         lambda: None,
     )

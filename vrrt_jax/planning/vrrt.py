@@ -232,6 +232,7 @@ class _Carry(NamedTuple):
     best_loss: jax.Array
     stall: jax.Array
     history: History
+    rooted: jax.Array  # [] bool: the root's loss and gradient are known (after the loop's first trip)
 
 
 def _uniform_in_ball(key, shape_b: int, d: int, radius):
@@ -311,6 +312,13 @@ def exploited_nodes(tree: Tree) -> jax.Array:
 
 
 def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, carry: _Carry) -> _Carry:
+    """One trip of the planning loop.
+
+    The first trip only renders the root (``carry.rooted`` is False): the
+    objective and the edge check each appear once in the compiled loop body,
+    which keeps the program, and its compile time, smaller than a separate
+    root render before the loop would.
+    """
     tree = carry.tree
     key, k_expand = jax.random.split(carry.key)
     q_new, parent, state, kind = _expand(config, params, problem, tree, k_expand)
@@ -321,18 +329,25 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     moved = jnp.linalg.norm(q_new - tree.q[parent], axis=-1) > 1e-7
     finite = jnp.all(jnp.isfinite(q_new), axis=-1)
     safe_q = jnp.where(finite[:, None], q_new, tree.q[parent])
-    keep = in_limits & moved & finite & edge_free(tree.q[parent], safe_q)
 
+    # Every edge of the trip in one check: [B, 1 + K] (the parent's, then the K rewiring neighbours').
+    starts = tree.q[parent][:, None, :]
+    if config.rewire_neighbours > 0:
+        nb_idx, nb_dist, usable = neighbours(tree, safe_q, config.rewire_neighbours, params.rewire_radius)
+        starts = jnp.concatenate([starts, tree.q[nb_idx]], axis=1)
+    edges_free = jax.vmap(edge_free)(starts, jnp.broadcast_to(safe_q[:, None, :], starts.shape))
+    keep = in_limits & moved & finite & edges_free[:, 0]
+
+    q_eval = jnp.where(carry.rooted, safe_q, tree.q[0])
     if 0 < config.render_chunk < config.batch_size:
-        loss, grad = jax.lax.map(problem.objective.value_and_grad, safe_q, batch_size=config.render_chunk)
+        loss, grad = jax.lax.map(problem.objective.value_and_grad, q_eval, batch_size=config.render_chunk)
     else:
-        loss, grad = jax.vmap(problem.objective.value_and_grad)(safe_q)
+        loss, grad = jax.vmap(problem.objective.value_and_grad)(q_eval)
     keep = keep & jnp.isfinite(loss) & jnp.all(jnp.isfinite(grad), axis=-1)
 
     origin = parent
     if config.rewire_neighbours > 0:
-        nb_idx, nb_dist, usable = neighbours(tree, safe_q, config.rewire_neighbours, params.rewire_radius)
-        nb_free = usable & jax.vmap(edge_free)(tree.q[nb_idx], jnp.broadcast_to(safe_q[:, None, :], nb_idx.shape + safe_q.shape[-1:]))
+        nb_free = usable & edges_free[:, 1:]
         parent = choose_parents(tree, safe_q, parent, nb_idx, nb_dist, nb_free)
 
     tree, new_index = insert(tree, keep, safe_q, parent, origin, loss, grad, state, kind, carry.iteration + 1)
@@ -353,8 +368,11 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
         exploited=h.exploited.at[i].set(jnp.sum(added & (kind != EXPLORE)), mode="drop"),
         rewired=h.rewired.at[i].set(n_rewired.astype(jnp.int32), mode="drop"),
     )
-    progress_lib.emit(config.progress_every, i + 1, best, tree.count)
-    return _Carry(tree, key, i + 1, best, stall, history)
+    progress_lib.emit(config.progress_every, jnp.where(carry.rooted, i + 1, 0), best, tree.count)
+    grown = _Carry(tree, key, i + 1, best, stall, history, jnp.ones((), bool))
+    root_tree = carry.tree._replace(loss=carry.tree.loss.at[0].set(loss[0]), grad=carry.tree.grad.at[0].set(grad[0]))
+    rooted = carry._replace(tree=root_tree, best_loss=loss[0], rooted=jnp.ones((), bool))
+    return jax.tree.map(lambda g, r: jnp.where(carry.rooted, g, r), grown, rooted)
 
 
 def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> PlanResult:
@@ -365,8 +383,8 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
     """
     params = params.as_arrays()
     q0 = problem.q_start.astype(jnp.float32)
-    loss0, grad0 = problem.objective.value_and_grad(q0)
-    tree = init_tree(config.capacity, q0, loss0, grad0, optimizers.init_state(config.optimizer, params, q0))
+    # The root's loss and gradient come from the loop's first trip (see ``_iteration``).
+    tree = init_tree(config.capacity, q0, jnp.inf, jnp.zeros_like(q0), optimizers.init_state(config.optimizer, params, q0))
     H = config.history_length
     history = History(
         best_loss=jnp.full((H,), jnp.nan, jnp.float32),
@@ -375,10 +393,11 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         exploited=jnp.zeros((H,), jnp.int32),
         rewired=jnp.zeros((H,), jnp.int32),
     )
-    carry = _Carry(tree, key, jnp.zeros((), jnp.int32), loss0.astype(jnp.float32), jnp.zeros((), jnp.int32), history)
+    carry = _Carry(tree, key, jnp.zeros((), jnp.int32), jnp.full((), jnp.inf, jnp.float32), jnp.zeros((), jnp.int32),
+                   history, jnp.zeros((), bool))
 
     def running(c: _Carry):
-        return (
+        return ~c.rooted | (
             (c.iteration < params.max_iterations)
             & (c.stall < params.patience)
             & (c.best_loss > params.goal_loss)
