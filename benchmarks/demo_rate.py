@@ -74,7 +74,8 @@ def main(argv=None):
             goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
-                             iterations=r["iterations"], wall_seconds=wall, goal_loss=goal_loss, final_loss=final_loss))
+                             iterations=r["iterations"], wall_seconds=wall, goal_loss=goal_loss, final_loss=final_loss,
+                             joint_errors=np.abs(np.asarray(r["final_q"]) - np.asarray(r["true_goal"])).tolist()))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
                   f"{r['stop_reason']} after {r['iterations']} iterations, {wall:.0f} s", flush=True)
             write(args.out, meta, runs, settings.size, args.tag)
@@ -95,6 +96,11 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
             "'Model prefers its answer': the image loss at the final pose is below the loss at the true goal.\n\n"
           + markdown_table(["robot", "success", "median error (rad)", "model prefers its answer",
                             "median wall time (s)", "worst (s)", "stop reasons"], rows))
+    per_joint = [[name, " ".join(f"{e:.3f}" for e in np.median([r["joint_errors"] for r in runs if r["robot"] == name], axis=0))]
+                 for name in dict.fromkeys(r["robot"] for r in runs if "joint_errors" in r)]
+    if per_joint:
+        md += "\nMedian absolute error per joint (rad), joints in the robot's order:\n\n" + markdown_table(
+            ["robot", "per-joint median error"], per_joint)
     write_results(os.path.join(out_dir, f"demo_rate_{device_name()}{tag}"), {**meta, "runs": runs}, md)
 
 
