@@ -54,11 +54,14 @@ def default_settings(size: int | None = None) -> DemoSettings:
     # 0.03-0.06 rad (Fetch) from the true pose, at 192^2 0.02-0.03 rad
     # (benchmarks/model_bias.py): the goal comes at 192^2 and the best node is
     # polished there.
+    # The budget fills the tree (4096 nodes, 16 per iteration): with 150
+    # iterations, Panda seed 7 ended 0.41 rad off and Fetch seeds 3 and 4
+    # 0.23-0.25 rad off; with a full tree 0.015, 0.016 and 0.070 rad.
     size = size or 96
     return DemoSettings(
         size,
         PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
-        PlannerParams(max_iterations=150, patience=150),
+        PlannerParams(max_iterations=256, patience=256),
         refine_size=2 * size if size <= 128 else None,
     )
 
