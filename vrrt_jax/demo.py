@@ -56,7 +56,7 @@ def default_settings(size: int | None = None) -> DemoSettings:
     # polished there.
     # The budget fills the tree (4096 nodes, 16 per iteration): with 150
     # iterations, Panda seed 7 ended 0.41 rad off and Fetch seeds 3 and 4
-    # 0.23-0.25 rad off; with a full tree 0.015, 0.016 and 0.070 rad.
+    # 0.23-0.25 rad off; with 256-300 iterations 0.015, 0.016 and 0.070 rad.
     size = size or 96
     return DemoSettings(
         size,
