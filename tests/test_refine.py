@@ -11,7 +11,8 @@ import pytest
 from planning_fixtures import CSpaceBalls
 from vrrt_jax.camera import project, scale_camera
 from vrrt_jax.planning.objectives import ConfigurationGoal
-from vrrt_jax.planning.refine import RefineConfig, refine_goal
+from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal
+from vrrt_jax.planning.tree import init_tree
 from vrrt_jax.render.objective import downsample
 from vrrt_jax.robots import get_robot
 
@@ -69,8 +70,67 @@ def test_refine_rejects_a_colliding_segment_and_a_rising_loss():
     np.testing.assert_array_equal(at_goal.q, goal)
 
 
+def _ranked_tree(fine_goal):
+    """Nodes 1-4 ranked by search loss 0.1 < 0.2 < 0.3 < 0.4; on the fine goal node 3 beats 1 and 2, node 4
+    beats all; the padding rows sit exactly on the fine goal but are not nodes."""
+    q = np.tile(np.asarray(fine_goal, np.float32), (8, 1))
+    q[0] = 0.0
+    q[1:5] = fine_goal + np.asarray([[0.5, 0, 0, 0], [0, -0.4, 0, 0], [0.1, 0, 0, 0], [0, 0, 0.02, 0]], np.float32)
+    tree = init_tree(8, jnp.zeros(D, jnp.float32), 1.0, jnp.zeros(D, jnp.float32), ())
+    return tree._replace(q=jnp.asarray(q), loss=jnp.asarray([1.0, 0.1, 0.2, 0.3, 0.4, 5.0, 5.0, 5.0], jnp.float32),
+                         parent=jnp.asarray([-1, 0, 0, 0, 0, -1, -1, -1], jnp.int32), count=jnp.asarray(5, jnp.int32))
+
+
+@pytest.mark.parametrize("candidates, expected", [(1, 1), (2, 2), (3, 3), (4, 4), (8, 4)])
+def test_polish_best_rescores_the_search_best_nodes_on_the_fine_goal(candidates, expected):
+    fine_goal = np.asarray([0.3, -0.2, 0.1, 0.05], np.float32)
+    tree = _ranked_tree(fine_goal)
+    objective = ConfigurationGoal(jnp.asarray(fine_goal))
+    config = RefineConfig(steps=20, learning_rate=1e-3, candidates=candidates)
+    node, ref = jax.jit(polish_best, static_argnums=0)(config, objective, free_space(), tree)
+    assert int(node) == expected  # (2, 2): node 2 is nearer the fine goal than node 1
+    # The polish starts at the chosen node.
+    assert float(ref.loss_before) == pytest.approx(float(objective.value(tree.q[expected])))
+    assert bool(ref.accepted) and float(ref.loss) < float(ref.loss_before)
+
+
+def test_planner_follows_the_rescored_node_with_a_new_path():
+    """When the full-size goal prefers another tree node, the path is extracted and shortcut to it again."""
+    from visual_fixtures import SIZE, tiny_planner
+    from vrrt_jax.api import Planner
+
+    robot, rg, small = tiny_planner()
+    planner = Planner(robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
+                      refine_size=2 * SIZE, refine=RefineConfig(steps=5, learning_rate=1e-3, candidates=64))
+    base = planner.problem(np.full((SIZE, SIZE, 3), 0.5, np.float32))
+    result, _, _ = planner.run(base, seed=3)
+    tree = jax.device_get(result.tree)
+    n = int(tree.count)
+    assert n > 4
+    ranked = np.argsort(np.where(np.arange(tree.capacity) < n, tree.loss, np.inf))
+    unique = [i for i in ranked[:n] if np.sum(np.all(tree.q[:n] == tree.q[i], axis=1)) == 1]
+    target = int(unique[-1])  # the worst-ranked candidate with a configuration of its own
+    assert target != int(result.best_node)
+    fine = ConfigurationGoal(jnp.asarray(tree.q[target]))
+    report, moved_result, _ = planner.refine_result(result, fine, base, seed=3)
+    assert report["node"] == target and report["search_best_node"] == int(result.best_node)
+    assert not report["accepted"]  # the fine loss is already 0 at the target: nothing to polish
+    out = planner.output(moved_result, base, 0.0, 0.0, refinement=report)
+    np.testing.assert_allclose(out.final_q, tree.q[target])
+    np.testing.assert_allclose(out.path[0], robot.q_start, atol=1e-6)
+    np.testing.assert_allclose(out.path[-1], tree.q[target])
+    # The raw path follows the tree's parents from the root to the target.
+    chain = [target]
+    while tree.parent[chain[-1]] >= 0:
+        chain.append(int(tree.parent[chain[-1]]))
+    np.testing.assert_allclose(out.raw_path, tree.q[chain[::-1]])
+    assert out.path_collision_free
+    steps = np.linalg.norm(np.diff(out.path, axis=0), axis=1).sum()
+    assert out.path_length == pytest.approx(steps, rel=1e-4, abs=1e-6)
+
+
 def test_refine_config_rejects_nonsense():
-    for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0)):
+    for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0), dict(candidates=0)):
         with pytest.raises(ValueError):
             RefineConfig(**bad)
 

@@ -27,9 +27,10 @@ import numpy as np
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
-from vrrt_jax.planning.refine import RefineConfig, refine_goal
+from vrrt_jax.planning.refine import RefineConfig, polish_best
 from vrrt_jax.planning.validity import scene_validity
-from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, plan
+from vrrt_jax.planning.shortcut import path_length
+from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, extract_path, plan
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
@@ -56,10 +57,13 @@ class PlanOutput:
     iterations, n_nodes, stop_reason: planner statistics.
     seconds: wall time of the call (compile_seconds: of the first call's compilation).
     mean_joint_error, success: set when ``true_goal`` is given.
-    refinement: with ``Planner(refine_size=...)``: whether the polish at the
+    refinement: with ``Planner(refine_size=...)``: the tree node polished
+      (``node``; the lowest full-size loss among the search's best nodes) and
+      the search's own best (``search_best_node``), whether the polish at the
       goal's size was accepted, the full-size loss before and after, the
-      largest joint change (rad), its seconds; its pose is then the path's
-      last point and ``final_q``.
+      largest joint change (rad), its seconds (a re-extracted path's
+      compilation included when ``node`` differs); its pose is then the
+      path's last point and ``final_q``.
     result: the full ``PlanResult`` (tree and history, on the host).
     """
 
@@ -150,8 +154,9 @@ class Planner:
             self.refine_factor = int(factor)
             self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
             self.refine = refine
-            self._refine = jax.jit(refine_goal, static_argnums=0)
+            self._refine = jax.jit(polish_best, static_argnums=0)
             self._refine_compiled = False
+            self._extract_path = jax.jit(extract_path, static_argnums=0)
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -240,34 +245,46 @@ class Planner:
         result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress)
         refinement = None
         if fine is not None:
-            refinement, result, compile_r = self.refine_result(result, fine, problem)
+            refinement, result, compile_r = self.refine_result(result, fine, problem, seed=seed, params=params)
             compile_s += compile_r
             seconds += refinement["seconds"]
         return self.output(result, problem, seconds, compile_s, true_goal, refinement)
 
-    def refine_result(self, result: PlanResult, fine, problem: Problem) -> tuple[dict, PlanResult, float]:
-        """Polish ``result``'s best node on the full-size goal ``fine`` (a ``VisualGoal``).
+    def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
+                      params: PlannerParams | None = None) -> tuple[dict, PlanResult, float]:
+        """Re-score the tree's best nodes on the full-size goal ``fine`` (a ``VisualGoal``) and polish the winner.
 
-        Returns the refinement's report, the result with the polished pose
-        appended to its path (if accepted), and compile seconds.
+        If another node than the search's best wins, the path is extracted
+        and shortcut to it again. Returns the refinement's report, the result
+        with the polished pose appended to its path (if accepted), and
+        compile seconds.
         """
         compile_s = 0.0
         if not self._refine_compiled:
             t0 = time.perf_counter()
-            self._refine.lower(self.refine, fine, problem.validity, result.final_q).compile()
+            self._refine.lower(self.refine, fine, problem.validity, result.tree).compile()
             compile_s = time.perf_counter() - t0
             self._refine_compiled = True
         t0 = time.perf_counter()
-        ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.final_q))
-        seconds = time.perf_counter() - t0
+        node, ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.tree))
+        searched_best = int(result.best_node)
+        if int(node) != searched_best:
+            params = self.params if params is None else params
+            path, points, raw_path, raw_points = self._extract_path(
+                self.config, params, result.tree, node, problem.validity, jax.random.fold_in(jax.random.key(seed), 2))
+            result = result._replace(path=path, path_points=points, raw_path=raw_path, raw_points=raw_points,
+                                     path_length=path_length(path, points), final_q=result.tree.q[node],
+                                     final_loss=result.tree.loss[node], best_node=node)
         n = int(result.path_points)
         accepted = bool(ref.accepted) and n < result.path.shape[0]
         if accepted:
             step = float(jnp.linalg.norm(ref.q - result.final_q))
             result = result._replace(path=result.path.at[n:].set(ref.q), path_points=jnp.asarray(n + 1),
                                      path_length=result.path_length + step, final_q=ref.q)
-        report = dict(accepted=accepted, size=self.refine_cameras[0].height,
-                      loss_before=float(ref.loss_before), loss=float(ref.loss) if accepted else float(ref.loss_before),
+        seconds = time.perf_counter() - t0
+        report = dict(accepted=accepted, size=self.refine_cameras[0].height, node=int(node),
+                      search_best_node=searched_best, loss_before=float(ref.loss_before),
+                      loss=float(ref.loss) if accepted else float(ref.loss_before),
                       moved=float(ref.moved) if accepted else 0.0, seconds=seconds)
         return report, result, compile_s
 

@@ -4,8 +4,12 @@ The tree search can run at a reduced image size (the CPU demo searches at
 96²) where the fitted Gaussians' loss minimum sits a few hundredths of a
 radian from the true pose (Adam started at the true goal drifts 0.03-0.12 rad
 for the Panda at 96², 0.02-0.03 rad at 192²;
-``benchmarks/results/model_bias_cpu.md``). ``refine_goal`` starts at
-the best node, runs Adam on the loss against the goal image at full size
+``benchmarks/results/model_bias_cpu.md``). The small image can also rank
+the wrong pose first: a wrist turned half a revolution differs in a few
+pixels at 96² (Panda demo seed 9 ended 0.5 rad off a goal whose 192² loss
+was 2.8 times lower than its own). ``polish_best`` therefore re-scores the
+tree's ``candidates`` lowest-loss nodes on the full-size goal, then
+``refine_goal`` starts at the one that scores best there and runs Adam on the loss against the goal image at full size
 (limits enforced by projection) and keeps the lowest-loss iterate. It is
 accepted only if it lowers the full-size loss and the straight segment from
 the best node to it is collision-free, so the path stays valid: the refined
@@ -26,20 +30,24 @@ import jax.numpy as jnp
 import optax
 
 from vrrt_jax.planning.rrt_star import segment_free
+from vrrt_jax.planning.tree import Tree
 
 
 @dataclasses.dataclass(frozen=True)
 class RefineConfig:
     """steps: Adam steps (static); learning_rate: Adam's step size (rad);
     edge_resolution: largest per-joint gap between collision checks on the
-    segment from the best node to the refined pose (rad)."""
+    segment from the best node to the refined pose (rad); candidates: the
+    lowest-loss tree nodes re-scored on the full-size goal (static; 1: the
+    search's best node only)."""
 
     steps: int = 100
     learning_rate: float = 2e-3
     edge_resolution: float = 0.01
+    candidates: int = 32
 
     def __post_init__(self):
-        if self.steps < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
+        if self.steps < 1 or self.candidates < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
             raise ValueError(f"RefineConfig needs steps >= 1 and positive rates, got {self}")
 
     @property
@@ -88,3 +96,19 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Ref
     q_out = jnp.where(accepted, best_q, q0)
     return Refinement(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
                       moved=jnp.max(jnp.abs(q_out - q0)))
+
+
+def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, Refinement]:
+    """Re-score ``tree``'s lowest-loss nodes on ``objective`` and polish the best of them.
+
+    Returns (node [] int32, its ``Refinement``). Nodes are ranked by the
+    tree's own (search-size) loss; the ``config.candidates`` first (fewer if
+    the tree has fewer valid nodes) are rendered once on ``objective``.
+    """
+    k = min(config.candidates, tree.capacity)
+    search_loss = jnp.where(tree.valid, tree.loss, jnp.inf)
+    neg_loss, idx = jax.lax.top_k(-search_loss, k)
+    fine = jax.vmap(objective.value)(tree.q[idx])
+    fine = jnp.where(jnp.isfinite(neg_loss) & jnp.isfinite(fine), fine, jnp.inf)
+    node = idx[jnp.argmin(fine)].astype(jnp.int32)  # idx[0], the search's best, if none is finite
+    return node, refine_goal(config, objective, validity, tree.q[node])

@@ -413,16 +413,8 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
     ).astype(jnp.int32)
 
     best_node = jnp.argmin(jnp.where(tree.valid, tree.loss, jnp.inf)).astype(jnp.int32)
-    raw_path, raw_points = path_to(tree, best_node)
-    key_short = jax.random.fold_in(carry.key, 1)
-    node_free = problem.validity.node_free
-    path, points = shortcut(
-        raw_path,
-        raw_points,
-        lambda a, b: segment_free(node_free, a, b, config.shortcut_points, params.edge_resolution),
-        config.shortcut_attempts,
-        key_short,
-    )
+    path, points, raw_path, raw_points = extract_path(config, params, tree, best_node, problem.validity,
+                                                      jax.random.fold_in(carry.key, 1))
     return PlanResult(
         path=path,
         path_points=points,
@@ -437,3 +429,23 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         tree=tree,
         history=carry.history,
     )
+
+
+def extract_path(config: PlannerConfig, params: PlannerParams, tree: Tree, node: jax.Array, validity,
+                 key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The tree path from the root to ``node`` and its shortcut version.
+
+    Returns (path [C, d], path_points [], raw_path [C, d], raw_points []);
+    ``validity.node_free`` checks the shortcut segments. ``plan`` uses it for
+    its best node; ``Planner`` again when the polish picks another one.
+    """
+    params = params.as_arrays()
+    raw_path, raw_points = path_to(tree, node)
+    path, points = shortcut(
+        raw_path,
+        raw_points,
+        lambda a, b: segment_free(validity.node_free, a, b, config.shortcut_points, params.edge_resolution),
+        config.shortcut_attempts,
+        key,
+    )
+    return path, points, raw_path, raw_points
