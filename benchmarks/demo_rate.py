@@ -74,7 +74,9 @@ def main(argv=None):
             goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
-                             iterations=r["iterations"], wall_seconds=wall, goal_loss=goal_loss, final_loss=final_loss,
+                             iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],
+                             compile_seconds=r["compile_seconds"], refinement=r["refinement"],
+                             goal_loss=goal_loss, final_loss=final_loss,
                              joint_errors=np.abs(np.asarray(r["final_q"]) - np.asarray(r["true_goal"])).tolist()))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
                   f"{r['stop_reason']} after {r['iterations']} iterations, {wall:.0f} s", flush=True)
@@ -101,6 +103,23 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
     if per_joint:
         md += "\nMedian absolute error per joint (rad), joints in the robot's order:\n\n" + markdown_table(
             ["robot", "per-joint median error"], per_joint)
+    timed = [r for r in runs if "compile_seconds" in r]
+    if timed:
+        def polished(r):
+            ref = r["refinement"]
+            if not ref:
+                return "no polish"
+            which = "search's best" if ref["node"] == ref["search_best_node"] else (
+                f"another node (loss {ref['loss_before']:.2e} vs {ref['search_best_loss']:.2e})")
+            return which + ("" if ref["accepted"] else ", not accepted")
+
+        md += ("\nEach run: wall time = compilation + planning (the search and the polish) + the rest (scene, goal, "
+               "MuJoCo renders, outputs). 'Polished': the tree node the 192² re-scoring chose, with the full-size "
+               "losses of it and of the search's best node.\n\n" + markdown_table(
+                   ["robot", "seed", "success", "error (rad)", "wall (s)", "compile (s)", "planning (s)", "polished"],
+                   [[r["robot"], r["seed"], "yes" if r["success"] else "no", f"{r['mean_joint_error']:.3f}",
+                     f"{r['wall_seconds']:.0f}", f"{r['compile_seconds']:.0f}", f"{r['plan_seconds']:.0f}", polished(r)]
+                    for r in timed]))
     write_results(os.path.join(out_dir, f"demo_rate_{device_name()}{tag}"), {**meta, "runs": runs}, md)
 
 

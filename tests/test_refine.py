@@ -87,8 +87,9 @@ def test_polish_best_rescores_the_search_best_nodes_on_the_fine_goal(candidates,
     tree = _ranked_tree(fine_goal)
     objective = ConfigurationGoal(jnp.asarray(fine_goal))
     config = RefineConfig(steps=20, learning_rate=1e-3, candidates=candidates)
-    node, ref = jax.jit(polish_best, static_argnums=0)(config, objective, free_space(), tree)
+    node, search_best_loss, ref = jax.jit(polish_best, static_argnums=0)(config, objective, free_space(), tree)
     assert int(node) == expected  # (2, 2): node 2 is nearer the fine goal than node 1
+    assert float(search_best_loss) == pytest.approx(float(objective.value(tree.q[1])))
     # The polish starts at the chosen node.
     assert float(ref.loss_before) == pytest.approx(float(objective.value(tree.q[expected])))
     assert bool(ref.accepted) and float(ref.loss) < float(ref.loss_before)
@@ -114,6 +115,8 @@ def test_planner_follows_the_rescored_node_with_a_new_path():
     fine = ConfigurationGoal(jnp.asarray(tree.q[target]))
     report, moved_result, _ = planner.refine_result(result, fine, base, seed=3)
     assert report["node"] == target and report["search_best_node"] == int(result.best_node)
+    assert report["search_best_loss"] == pytest.approx(float(fine.value(tree.q[int(result.best_node)])), rel=1e-5)
+    assert report["loss_before"] == 0.0 < report["search_best_loss"]
     assert not report["accepted"]  # the fine loss is already 0 at the target: nothing to polish
     out = planner.output(moved_result, base, 0.0, 0.0, refinement=report)
     np.testing.assert_allclose(out.final_q, tree.q[target])

@@ -59,7 +59,8 @@ class PlanOutput:
     mean_joint_error, success: set when ``true_goal`` is given.
     refinement: with ``Planner(refine_size=...)``: the tree node polished
       (``node``; the lowest full-size loss among the search's best nodes) and
-      the search's own best (``search_best_node``), whether the polish at the
+      the search's own best (``search_best_node``, its full-size loss
+      ``search_best_loss``), whether the polish at the
       goal's size was accepted, the full-size loss before and after, the
       largest joint change (rad), its seconds (a re-extracted path's
       compilation included when ``node`` differs); its pose is then the
@@ -266,7 +267,7 @@ class Planner:
             compile_s = time.perf_counter() - t0
             self._refine_compiled = True
         t0 = time.perf_counter()
-        node, ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.tree))
+        node, searched_loss, ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.tree))
         searched_best = int(result.best_node)
         if int(node) != searched_best:
             params = self.params if params is None else params
@@ -283,7 +284,8 @@ class Planner:
                                      path_length=result.path_length + step, final_q=ref.q)
         seconds = time.perf_counter() - t0
         report = dict(accepted=accepted, size=self.refine_cameras[0].height, node=int(node),
-                      search_best_node=searched_best, loss_before=float(ref.loss_before),
+                      search_best_node=searched_best, search_best_loss=float(searched_loss),
+                      loss_before=float(ref.loss_before),
                       loss=float(ref.loss) if accepted else float(ref.loss_before),
                       moved=float(ref.moved) if accepted else 0.0, seconds=seconds)
         return report, result, compile_s

@@ -98,10 +98,11 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Ref
                       moved=jnp.max(jnp.abs(q_out - q0)))
 
 
-def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, Refinement]:
+def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, jax.Array, Refinement]:
     """Re-score ``tree``'s lowest-loss nodes on ``objective`` and polish the best of them.
 
-    Returns (node [] int32, its ``Refinement``). Nodes are ranked by the
+    Returns (node [] int32, the search's best node's loss on ``objective``
+    [], the chosen node's ``Refinement``). Nodes are ranked by the
     tree's own (search-size) loss; the ``config.candidates`` first (fewer if
     the tree has fewer valid nodes) are rendered once on ``objective``.
     """
@@ -111,4 +112,4 @@ def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[
     fine = jax.vmap(objective.value)(tree.q[idx])
     fine = jnp.where(jnp.isfinite(neg_loss) & jnp.isfinite(fine), fine, jnp.inf)
     node = idx[jnp.argmin(fine)].astype(jnp.int32)  # idx[0], the search's best, if none is finite
-    return node, refine_goal(config, objective, validity, tree.q[node])
+    return node, fine[0], refine_goal(config, objective, validity, tree.q[node])
