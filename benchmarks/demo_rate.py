@@ -110,7 +110,7 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
             if not ref:
                 return "no polish"
             which = "search's best" if ref["node"] == ref["search_best_node"] else (
-                f"another node (loss {ref['loss_before']:.2e} vs {ref['search_best_loss']:.2e})")
+                f"another node (loss {ref['loss_before']:.4e} vs {ref['search_best_loss']:.4e})")
             return which + ("" if ref["accepted"] else ", not accepted")
 
         md += ("\nEach run: wall time = compilation + planning (the search and the polish) + the rest (scene, goal, "
