@@ -6,11 +6,15 @@ radian from the true pose (Adam started at the true goal drifts 0.03-0.12 rad
 for the Panda at 96², 0.02-0.03 rad at 192²;
 ``benchmarks/results/model_bias_cpu.md``). The small image can also rank
 the wrong pose first: a wrist turned half a revolution differs in a few
-pixels at 96² (Panda demo seed 9 ended 0.5 rad off a goal whose 192² loss
-was 2.8 times lower than its own). ``polish_best`` therefore re-scores the
-tree's ``candidates`` lowest-loss nodes on the full-size goal, then
-``refine_goal`` starts at the one that scores best there and runs Adam on the loss against the goal image at full size
-(limits enforced by projection) and keeps the lowest-loss iterate. It is
+pixels at 96² (Panda demo seed 9 ends 0.5 rad off a goal whose 192² loss is
+2.8 times lower than its own; none of its 32 best 96² nodes is near the
+goal). ``polish_best`` therefore re-scores the tree's ``candidates``
+lowest-loss nodes on the full-size goal (it chose another node than the
+search's best in 19 of 20 Panda and Fetch demos,
+``benchmarks/results/demo_rate_cpu_*.md``), then ``refine_goal`` starts at
+the one that scores best there, runs Adam on the loss against the goal
+image at full size (limits enforced by projection) and keeps the
+lowest-loss iterate. It is
 accepted only if it lowers the full-size loss and the straight segment from
 the best node to it is collision-free, so the path stays valid: the refined
 configuration becomes the path's last point.
@@ -48,7 +52,7 @@ class RefineConfig:
 
     def __post_init__(self):
         if self.steps < 1 or self.candidates < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
-            raise ValueError(f"RefineConfig needs steps >= 1 and positive rates, got {self}")
+            raise ValueError(f"RefineConfig needs steps >= 1, candidates >= 1 and positive rates, got {self}")
 
     @property
     def n_edge_points(self) -> int:
