@@ -18,6 +18,16 @@ from vrrt_jax.robots import get_robot
 
 D = 4
 
+_LOWERED: list[str] | None = None  # names of the programs lowered to MLIR while a test records them
+
+
+def _record_lowering(event: str, duration: float, **kwargs) -> None:
+    if _LOWERED is not None and event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+        _LOWERED.append(kwargs.get("fun_name", "?"))
+
+
+jax.monitoring.register_event_duration_secs_listener(_record_lowering)
+
 
 def free_space(centers=((10.0, 10.0, 10.0, 10.0),), radii=(0.1,)):
     return CSpaceBalls(jnp.asarray(centers, jnp.float32), jnp.asarray(radii, jnp.float32),
@@ -186,7 +196,19 @@ def test_planner_refines_on_the_full_size_goal():
                                jnp.ones(3), planner.raster).rgb)
     with pytest.raises(ValueError, match="goal image"):
         planner.plan(goal[:SIZE, :SIZE], seed=0)  # the search size, not the goal size
-    out = planner.plan(goal, seed=0, true_goal=q_goal)
+    global _LOWERED
+    _LOWERED = []
+    try:
+        out = planner.plan(goal, seed=0, true_goal=q_goal)
+        lowered = list(_LOWERED)
+    finally:
+        _LOWERED = None
+    # The compile step before the search lowered each program; the calls after it reuse them (none is
+    # lowered twice). Programs of the same shapes lowered by an earlier test are reused as they are.
+    for name in ("plan", "polish_best", "extract_path", "_final_path_free"):
+        assert lowered.count(f"jit({name})") <= 1, (name, lowered)
+    assert "jit(polish_best)" in lowered  # this test's RefineConfig is its own
+    assert out.compile_seconds > 0
     ref = out.refinement
     assert ref is not None and ref["size"] == 2 * SIZE
     assert ref["loss"] <= ref["loss_before"]

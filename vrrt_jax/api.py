@@ -15,6 +15,7 @@ another robot.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import time
@@ -28,7 +29,7 @@ from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.planning.refine import RefineConfig, polish_best
-from vrrt_jax.planning.validity import scene_validity
+from vrrt_jax.planning.validity import node_is_free, scene_validity
 from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, extract_path, plan
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
@@ -46,6 +47,11 @@ class PlanningError(ValueError):
 def _check_seed(seed) -> None:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63:
         raise PlanningError(f"seed: expected an integer >= 0, got {seed!r}")
+
+
+def _final_path_free(checker, path, boxes, n_valid) -> jax.Array:
+    """The host-side check of a finished path [C, d] (first ``n_valid`` points): every edge at 1 cm resolution."""
+    return path_is_free(checker, path, boxes, 0.01, 0.0, n_valid)
 
 
 @dataclasses.dataclass
@@ -143,9 +149,8 @@ class Planner:
         if int(progress_every) < 1:
             raise ValueError(f"progress_every must be >= 1, got {progress_every}")
         self.progress_every = int(progress_every)
-        self._path_free = jax.jit(lambda c, p, b, n: path_is_free(c, p, b, 0.01, 0.0, n))
-        # Jitted: run eagerly, the collision check is hundreds of dispatches (about 1 s on a CPU, more on a GPU).
-        self._node_free = jax.jit(lambda validity, q: validity.node_free(q))
+        self._path_free = jax.jit(_final_path_free)
+        self._path_free_compiled = False
         self.refine_factor = None
         if refine_size is not None:
             factor = refine_size / max(self.size)
@@ -163,7 +168,7 @@ class Planner:
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
         q = self.robot.check_q(self.robot.q_start if q_start is None else q_start, "start")
         validity = scene_validity(self.checker, scene, self.robot)
-        if not bool(self._node_free(validity, jnp.asarray(q, jnp.float32))):
+        if not bool(node_is_free(validity, jnp.asarray(q, jnp.float32))):
             raise PlanningError("start: the start configuration is in collision (with the scene or itself)")
         return q
 
@@ -190,13 +195,17 @@ class Planner:
 
     # ------------------------------------------------------------- plan
     def run(self, problem: Problem, *, seed: int = 0, params: PlannerParams | None = None,
-            progress: bool = False) -> tuple[PlanResult, float, float]:
+            progress: bool = False, fine=None) -> tuple[PlanResult, float, float]:
         """Plan a prepared problem: (device result, seconds, compile seconds).
 
         progress: show a live bar (stderr) over the iterations, with the best
         loss, the tree size and an ETA (see ``vrrt_jax.planning.progress``).
+        fine: the full-size ``VisualGoal`` that ``refine_result`` will polish
+          on; its programs are then compiled together with the plan's.
         """
         _check_seed(seed)
+        if fine is not None and self.refine_factor is None:
+            raise PlanningError("fine: this Planner polishes nothing (no refine_size)")
         params = self.params if params is None else params
         key = jax.random.key(seed)
         config = dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
@@ -207,13 +216,10 @@ class Planner:
             bar = PlanBar(int(np.max(np.asarray(params.max_iterations))))
         compile_s = 0.0
         with bar:
-            if config not in self._compiled:
+            if config not in self._compiled or (fine is not None and not self._refine_compiled):
                 if progress:
                     bar.compiling()
-                t0 = time.perf_counter()
-                self._plan.lower(config, params, problem, key).compile()
-                compile_s = time.perf_counter() - t0
-                self._compiled.add(config)
+                compile_s = self._compile(config, params, problem, key, fine)
             if progress:
                 bar.started()
             t0 = time.perf_counter()
@@ -223,6 +229,45 @@ class Planner:
                 jax.effects_barrier()
                 bar.finish(int(result.iterations), float(result.final_loss), int(result.tree.count))
         return result, seconds, compile_s
+
+    def _compile(self, config: PlannerConfig, params: PlannerParams, problem: Problem, key, fine=None) -> float:
+        """Compile the plan, the final path check and, given ``fine``, the polish and the path re-extraction.
+
+        XLA compiles a program on one thread, while tracing holds the GIL:
+        each program is traced here in turn and compiled on a worker thread
+        as the next one is traced. Returns the wall seconds of it all (on the
+        2-core CPU the Panda demo's plan and polish took 130 s this way, 174 s
+        one after the other).
+        """
+        t0 = time.perf_counter()
+        with concurrent.futures.ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrrt-compile") as pool:
+            jobs, out = [], None
+            if config not in self._compiled:
+                lowered = self._plan.lower(config, params, problem, key)
+                jobs.append(pool.submit(lowered.compile))
+                out = lowered.out_info
+            polish = fine is not None and not self._refine_compiled
+            if polish or not self._path_free_compiled:
+                if out is None:
+                    out = jax.eval_shape(lambda p, k: plan(config, params, p, k), problem, key)
+                # The plan's outputs live where the problem does; a shape without that sharding would be
+                # lowered again when the call brings the real arrays.
+                where = problem.q_start.sharding
+                out = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), out)
+                node = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
+                later = [] if self._path_free_compiled else [
+                    self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)]
+                if polish:
+                    later += [self._refine.lower(self.refine, fine, problem.validity, out.tree),
+                              self._extract_path.lower(self.config, params, out.tree, node, problem.validity, key)]
+                jobs += [pool.submit(low.compile) for low in later]
+            for job in jobs:
+                job.result()
+        self._compiled.add(config)
+        self._path_free_compiled = True
+        if fine is not None:
+            self._refine_compiled = True
+        return time.perf_counter() - t0
 
     def plan(self, goal_rgb, *, q_start=None, scene: Scene | None = None, seed: int = 0, background=(1.0, 1.0, 1.0),
              mask=None, hint=None, true_goal=None, params: PlannerParams | None = None,
@@ -243,7 +288,7 @@ class Planner:
             goal_rgb, background = downsample(fine.goal_rgb, k), downsample(fine.background, k)
             mask = None if mask is None else downsample(fine.weight, k, channels=False)
         problem = self.problem(goal_rgb, q_start=q_start, scene=scene, background=background, mask=mask, hint=hint)
-        result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress)
+        result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress, fine=fine)
         refinement = None
         if fine is not None:
             refinement, result, compile_r = self.refine_result(result, fine, problem, seed=seed, params=params)
@@ -261,7 +306,7 @@ class Planner:
         compile seconds.
         """
         compile_s = 0.0
-        if not self._refine_compiled:
+        if not self._refine_compiled:  # (``plan`` compiles these with the plan's program)
             t0 = time.perf_counter()
             self._refine.lower(self.refine, fine, problem.validity, result.tree).compile()
             compile_s = time.perf_counter() - t0
@@ -280,7 +325,7 @@ class Planner:
         accepted = bool(ref.accepted) and n < result.path.shape[0]
         if accepted:
             step = float(jnp.linalg.norm(ref.q - result.final_q))
-            result = result._replace(path=result.path.at[n:].set(ref.q), path_points=jnp.asarray(n + 1),
+            result = result._replace(path=result.path.at[n:].set(ref.q), path_points=result.path_points + 1,
                                      path_length=result.path_length + step, final_q=ref.q)
         seconds = time.perf_counter() - t0
         report = dict(accepted=accepted, size=self.refine_cameras[0].height, node=int(node),

@@ -43,9 +43,17 @@ class RefineConfig:
     edge_resolution: largest per-joint gap between collision checks on the
     segment from the best node to the refined pose (rad); candidates: the
     lowest-loss tree nodes re-scored on the full-size goal (static; 1: the
-    search's best node only)."""
+    search's best node only).
 
-    steps: int = 100
+    300 steps: on the same trees (CPU demo, 96² search, 192² polish), 100
+    steps left Panda seed 0 at 0.079 rad and Fetch seed 4 at 0.111 rad,
+    still descending (Fetch seed 6 moved the most a step allows, 0.2 rad);
+    300 steps brought them to 0.047 and 0.048 rad, Panda seed 1 from 0.050
+    to 0.028, for about 6 s more per polish. Adam at 5e-3 for 200 steps
+    did worse on both.
+    """
+
+    steps: int = 300
     learning_rate: float = 2e-3
     edge_resolution: float = 0.01
     candidates: int = 32

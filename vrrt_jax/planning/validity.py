@@ -50,12 +50,19 @@ def scene_validity(checker, scene, robot, clearance: float = 0.0) -> SceneValidi
     )
 
 
+@jax.jit
+def node_is_free(validity: SceneValidity, q: jax.Array) -> jax.Array:
+    """``validity.node_free(q)``, jitted: run eagerly the collision check is hundreds of
+    dispatches. One program per checker (the scene's boxes are traced), shared by
+    the scene generator's acceptance test and ``Planner``'s start check."""
+    return validity.node_free(q)
+
+
 def start_free_test(checker, robot):
     """``accept`` for ``scene.generate_scene``: the start pose is free in the checker."""
     q0 = jnp.asarray(robot.q_start, jnp.float32)
-    free = jax.jit(lambda boxes: collision.is_free(checker, q0, boxes))
 
     def accept(scene) -> bool:
-        return bool(free(tuple(jnp.asarray(a, jnp.float32) for a in scene.arrays(checker.n_slots))))
+        return bool(node_is_free(scene_validity(checker, scene, robot), q0))
 
     return accept
