@@ -180,6 +180,33 @@ def test_downsample_is_the_mean_of_each_block():
         downsample(img, 4)
 
 
+def test_planner_compile_leaves_nothing_for_plan_to_compile():
+    """``Planner.compile`` on placeholder inputs builds exactly the programs a later ``plan`` runs."""
+    from visual_fixtures import SIZE, tiny_planner
+    from vrrt_jax.api import Planner
+    from vrrt_jax.scene import Box, Scene
+
+    global _LOWERED
+    robot, rg, small = tiny_planner()
+    planner = Planner(robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
+                      refine_size=2 * SIZE, refine=RefineConfig(steps=7))  # a polish no other test compiles
+    _LOWERED = []
+    try:
+        seconds = planner.compile()
+        at_compile = list(_LOWERED)
+        _LOWERED = []
+        goal = np.random.default_rng(0).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
+        out = planner.plan(goal, scene=Scene(robot.name, (Box((-0.8, -0.8, 0.1), (0.05, 0.05, 0.05)),)), seed=5)
+        at_plan = list(_LOWERED)
+    finally:
+        _LOWERED = None
+    assert seconds > 0 and "jit(polish_best)" in at_compile
+    for name in ("plan", "polish_best", "extract_path", "_final_path_free"):
+        assert f"jit({name})" not in at_plan, (name, at_plan)
+    assert out.compile_seconds == 0.0
+    assert out.refinement is not None and out.path_collision_free
+
+
 def test_planner_refines_on_the_full_size_goal():
     """Search at 16², polish at 32² against a goal the same Gaussians rendered at 32²."""
     from visual_fixtures import SIZE, tiny_planner

@@ -279,6 +279,17 @@ class Planner:
         progress: a live progress bar on stderr (see ``run``).
         """
         _check_seed(seed)
+        problem, fine = self._goal_problem(goal_rgb, q_start, scene, background, mask, hint)
+        result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress, fine=fine)
+        refinement = None
+        if fine is not None:
+            refinement, result, compile_r = self.refine_result(result, fine, problem, seed=seed, params=params)
+            compile_s += compile_r
+            seconds += refinement["seconds"]
+        return self.output(result, problem, seconds, compile_s, true_goal, refinement)
+
+    def _goal_problem(self, goal_rgb, q_start, scene, background, mask, hint) -> tuple[Problem, Any]:
+        """The search's ``Problem`` and, with ``refine_size``, the full-size ``VisualGoal`` (else None)."""
         fine = None
         if self.refine_factor is not None:
             # Validate at the goal's size, then search on the area-averaged images.
@@ -288,13 +299,24 @@ class Planner:
             goal_rgb, background = downsample(fine.goal_rgb, k), downsample(fine.background, k)
             mask = None if mask is None else downsample(fine.weight, k, channels=False)
         problem = self.problem(goal_rgb, q_start=q_start, scene=scene, background=background, mask=mask, hint=hint)
-        result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress, fine=fine)
-        refinement = None
-        if fine is not None:
-            refinement, result, compile_r = self.refine_result(result, fine, problem, seed=seed, params=params)
-            compile_s += compile_r
-            seconds += refinement["seconds"]
-        return self.output(result, problem, seconds, compile_s, true_goal, refinement)
+        return problem, fine
+
+    def compile(self, *, params: PlannerParams | None = None, progress: bool = False) -> float:
+        """Compile what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
+
+        The compilation can then overlap other work (``vrrt demo`` builds its
+        scene and goal image meanwhile, on another thread), and a later
+        ``plan`` with the same ``params`` types and ``progress`` starts
+        searching at once. A goal ``mask`` (another objective structure)
+        still compiles on first use.
+        """
+        cams = self.refine_cameras if self.refine_factor is not None else self.cameras
+        shape = (cams[0].height, cams[0].width, 3)
+        goal = np.ones(shape if len(cams) == 1 else (len(cams), *shape), np.float32)
+        problem, fine = self._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
+        params = self.params if params is None else params
+        config = dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
+        return self._compile(config, params, problem, jax.random.key(0), fine)
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
                       params: PlannerParams | None = None) -> tuple[dict, PlanResult, float]:

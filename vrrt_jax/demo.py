@@ -10,6 +10,7 @@ true goal.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import sys
 
@@ -91,18 +92,24 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     settings = default_settings(size)
     rng = np.random.default_rng(seed)
     checker = make_checker(robot, n_slots=10)
-    scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
-    q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
-    camera = robot.camera(settings.goal_size)
-    with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
-        goal_rgb = r.render(q_goal, camera, depth=False).rgb
-    if progress:
-        print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "
-              f"planning at {settings.size}x{settings.size}"
-              + (f", polishing at {settings.refine_size}x{settings.refine_size}" if settings.refine_size else "")
-              + f" on {jax.default_backend()} ...", file=sys.stderr, flush=True)
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
                       refine_size=settings.refine_size)
+    # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
+    # while this one builds the scene, the goal and its image.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:
+        compiling = pool.submit(planner.compile, progress=progress)
+        scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
+        q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
+        camera = robot.camera(settings.goal_size)
+        with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
+            goal_rgb = r.render(q_goal, camera, depth=False).rgb
+        if progress:
+            print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "
+                  f"planning at {settings.size}x{settings.size}"
+                  + (f", polishing at {settings.refine_size}x{settings.refine_size}" if settings.refine_size else "")
+                  + f" on {jax.default_backend()}; compiling ...", file=sys.stderr, flush=True)
+        compile_s = compiling.result()
     out = planner.plan(goal_rgb, scene=scene, seed=seed, true_goal=q_goal, progress=progress)
+    out.compile_seconds += compile_s
     return write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, plots=plots, true_goal=q_goal,
                               frontier_size=settings.config.frontier_size, progress=progress)
