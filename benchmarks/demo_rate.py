@@ -114,8 +114,10 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
             return which + ("" if ref["accepted"] else ", not accepted")
 
         md += ("\nEach run: wall time = compilation + planning (the search and the polish) + the rest (scene, goal, "
-               "MuJoCo renders, outputs). 'Polished': the tree node the 192² re-scoring chose, with the full-size "
-               "losses of it and of the search's best node.\n\n" + markdown_table(
+               "MuJoCo renders, outputs); since commit 835c92b the compilation runs on a thread while the scene, "
+               "the goal and its image are made, so the parts may add up to more than the wall time. 'Polished': "
+               "the tree node the 192² re-scoring chose, with the full-size losses of it and of the search's best "
+               "node.\n\n" + markdown_table(
                    ["robot", "seed", "success", "error (rad)", "wall (s)", "compile (s)", "planning (s)", "polished"],
                    [[r["robot"], r["seed"], "yes" if r["success"] else "no", f"{r['mean_joint_error']:.3f}",
                      f"{r['wall_seconds']:.0f}", f"{r['compile_seconds']:.0f}", f"{r['plan_seconds']:.0f}", polished(r)]

@@ -208,7 +208,7 @@ class Planner:
             raise PlanningError("fine: this Planner polishes nothing (no refine_size)")
         params = self.params if params is None else params
         key = jax.random.key(seed)
-        config = dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
+        config = self._config(progress)
         bar = contextlib.nullcontext()
         if progress:
             from vrrt_jax.planning.progress import PlanBar
@@ -229,6 +229,10 @@ class Planner:
                 jax.effects_barrier()
                 bar.finish(int(result.iterations), float(result.final_loss), int(result.tree.count))
         return result, seconds, compile_s
+
+    def _config(self, progress: bool) -> PlannerConfig:
+        """The static config a plan runs with: with progress reports, a program of its own."""
+        return dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
 
     def _compile(self, config: PlannerConfig, params: PlannerParams, problem: Problem, key, fine=None) -> float:
         """Compile the plan, the final path check and, given ``fine``, the polish and the path re-extraction.
@@ -315,7 +319,7 @@ class Planner:
         goal = np.ones(shape if len(cams) == 1 else (len(cams), *shape), np.float32)
         problem, fine = self._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
         params = self.params if params is None else params
-        config = dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
+        config = self._config(progress)
         return self._compile(config, params, problem, jax.random.key(0), fine)
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
