@@ -1,5 +1,6 @@
 """Goal refinement (planning/refine.py), camera scaling and image downsampling."""
 
+import contextlib
 import dataclasses
 
 import jax
@@ -18,7 +19,7 @@ from vrrt_jax.robots import get_robot
 
 D = 4
 
-_LOWERED: list[str] | None = None  # names of the programs lowered to MLIR while a test records them
+_LOWERED: list[str] | None = None  # names of the programs lowered to MLIR inside ``lowerings()``
 
 
 def _record_lowering(event: str, duration: float, **kwargs) -> None:
@@ -27,6 +28,17 @@ def _record_lowering(event: str, duration: float, **kwargs) -> None:
 
 
 jax.monitoring.register_event_duration_secs_listener(_record_lowering)
+
+
+@contextlib.contextmanager
+def lowerings():
+    """Yields the list of the programs (``jit(name)``) lowered inside the block."""
+    global _LOWERED
+    _LOWERED = names = []
+    try:
+        yield names
+    finally:
+        _LOWERED = None
 
 
 def free_space(centers=((10.0, 10.0, 10.0, 10.0),), radii=(0.1,)):
@@ -186,20 +198,14 @@ def test_planner_compile_leaves_nothing_for_plan_to_compile():
     from vrrt_jax.api import Planner
     from vrrt_jax.scene import Box, Scene
 
-    global _LOWERED
     robot, rg, small = tiny_planner()
     planner = Planner(robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
                       refine_size=2 * SIZE, refine=RefineConfig(steps=7))  # a polish no other test compiles
-    _LOWERED = []
-    try:
+    with lowerings() as at_compile:
         seconds = planner.compile()
-        at_compile = list(_LOWERED)
-        _LOWERED = []
-        goal = np.random.default_rng(0).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
+    goal = np.random.default_rng(0).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
+    with lowerings() as at_plan:
         out = planner.plan(goal, scene=Scene(robot.name, (Box((-0.8, -0.8, 0.1), (0.05, 0.05, 0.05)),)), seed=5)
-        at_plan = list(_LOWERED)
-    finally:
-        _LOWERED = None
     assert seconds > 0 and "jit(polish_best)" in at_compile
     for name in ("plan", "polish_best", "extract_path", "_final_path_free"):
         assert f"jit({name})" not in at_plan, (name, at_plan)
@@ -223,13 +229,8 @@ def test_planner_refines_on_the_full_size_goal():
                                jnp.ones(3), planner.raster).rgb)
     with pytest.raises(ValueError, match="goal image"):
         planner.plan(goal[:SIZE, :SIZE], seed=0)  # the search size, not the goal size
-    global _LOWERED
-    _LOWERED = []
-    try:
+    with lowerings() as lowered:
         out = planner.plan(goal, seed=0, true_goal=q_goal)
-        lowered = list(_LOWERED)
-    finally:
-        _LOWERED = None
     # The compile step before the search lowered each program; the calls after it reuse them (none is
     # lowered twice). Programs of the same shapes lowered by an earlier test are reused as they are.
     for name in ("plan", "polish_best", "extract_path", "_final_path_free"):
