@@ -43,6 +43,7 @@ def outputs(nb, kind):
     return [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type in kind]
 
 
+@pytest.mark.slow  # a fresh kernel compiles a planner
 def test_runs_and_displays(executed):
     nb, _ = executed
     assert not outputs(nb, ("error",))

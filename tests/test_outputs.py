@@ -180,6 +180,7 @@ def test_no_temporary_files_left(plan_dir):
     assert not [p for p in os.listdir(plan_dir) if ".tmp" in p]
 
 
+@pytest.mark.slow  # a second CLI plan, with the polish
 def test_search_size_plans_small_and_polishes_on_the_goal(plan_run, tmp_path):
     """`vrrt plan --search-size 16` on a 32² goal: the tree searches at 16², the best pose is polished at 32²."""
     assert main(plan_args(plan_run.root, tmp_path / "o", "--search-size", "16", "--quiet")) == 0

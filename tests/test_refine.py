@@ -117,6 +117,7 @@ def test_polish_best_rescores_the_search_best_nodes_on_the_fine_goal(candidates,
     assert bool(ref.accepted) and float(ref.loss) < float(ref.loss_before)
 
 
+@pytest.mark.slow  # compiles a planner with its polish
 def test_planner_follows_the_rescored_node_with_a_new_path():
     """When the full-size goal prefers another tree node, the path is extracted and shortcut to it again."""
     from visual_fixtures import SIZE, tiny_planner
