@@ -8,6 +8,8 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
+import time
 
 import numpy as np
 import pytest
@@ -40,20 +42,33 @@ def run_two_processes(make_cmd, env, timeout=900):
     """Start processes 0 and 1 of a jax.distributed job; both must succeed.
 
     make_cmd(i, "localhost:PORT") -> argv; env: a dict, or env(i, "localhost:PORT")
-    -> dict. Returns each process's (stdout, stderr)."""
+    -> dict. Returns each process's (stdout, stderr).
+
+    Output goes to files, not pipes: a process blocked on a full pipe that nobody
+    reads (while we wait on the other one) never reaches the shutdown barrier, and
+    jax.distributed then aborts the one that did."""
     addr = f"localhost:{free_port()}"
-    procs = [subprocess.Popen(make_cmd(i, addr), env=env(i, addr) if callable(env) else env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
-    outs = []
-    try:
-        for p in procs:
-            outs.append(p.communicate(timeout=timeout))
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    for p, (_, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
+    with tempfile.TemporaryDirectory() as tmp:
+        files = [(open(os.path.join(tmp, f"{i}.out"), "w+"), open(os.path.join(tmp, f"{i}.err"), "w+")) for i in (0, 1)]
+        procs = [subprocess.Popen(make_cmd(i, addr), env=env(i, addr) if callable(env) else env, stdout=o, stderr=e,
+                                  text=True) for i, (o, e) in zip((0, 1), files)]
+        try:
+            deadline = time.monotonic() + timeout
+            for p in procs:
+                p.wait(timeout=max(deadline - time.monotonic(), 1))
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        outs = []
+        for o, e in files:
+            o.seek(0), e.seek(0)
+            outs.append((o.read(), e.read()))
+            o.close(), e.close()
+    failed = [f"process {i} exited with {p.returncode}:\n{err[-3000:]}" for i, (p, (_, err)) in enumerate(zip(procs, outs))
+              if p.returncode != 0]
+    assert not failed, "\n\n".join(failed)
     return outs
 
 
@@ -96,6 +111,15 @@ def test_two_processes_with_jax_distributed_match_one_device(reference, tmp_path
     assert_same(p0, p1)  # every process has the gathered results
 
 
+def test_a_process_that_comes_late_still_joins_the_gather():
+    # gloo gives up making its context after 30 s: without the barrier in front, process 0 fails
+    # ("Gloo context initialization failed", as CI saw when the processes' shares took unequal times)
+    outs = run_two_processes(lambda i, addr: [sys.executable, os.path.join(HERE, "distributed_barrier_check.py"),
+                                              "--coordinator", addr, "--process-id", str(i), "--lag", "35"],
+                             env_with_devices(1), timeout=300)
+    assert [o.strip() for o, _ in outs] == ["0,1", "0,1"]
+
+
 def test_devices_argument_errors():
     from vrrt_jax.bench.runner import parse_devices
 
@@ -124,7 +148,7 @@ def test_vrrt_bench_run_distributed_two_processes(tmp_path):
 
     def launch():
         outs = run_two_processes(
-            lambda i, addr: [sys.executable, os.path.join(HERE, "bench_distributed_cli.py"), *RUN, "--dataset",
+            lambda i, addr: [sys.executable, "-m", "vrrt_jax.cli", *RUN, "--dataset",
                              str(data), "--devices", "all", "--distributed", "--out", out],
             lambda i, addr: dict(env_with_devices(2), VRRT_COORDINATOR=addr, VRRT_NUM_PROCESSES="2",
                                  VRRT_PROCESS_ID=str(i)),

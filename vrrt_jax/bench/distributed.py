@@ -29,6 +29,28 @@ from __future__ import annotations
 import os
 
 
+# A process reaches a collective only after its own share of a batch, and shares differ (compilation,
+# iterations, a loaded machine). gloo's CPU collectives give up after 30 s, so every cross-process
+# collective is preceded by a barrier of the coordination service, whose wait is ours to choose.
+BARRIER_TIMEOUT_S = 6 * 3600
+_barriers = 0
+
+
+def barrier(name: str, timeout_s: float = BARRIER_TIMEOUT_S) -> None:
+    """Wait until every process of the ``jax.distributed`` job gets here (a no-op in one process).
+
+    Every process must call the barriers in the same order; ``name`` is for the error message."""
+    global _barriers
+    import jax
+
+    if jax.process_count() == 1:
+        return
+    from jax._src import distributed
+
+    _barriers += 1
+    distributed.global_state.client.wait_at_barrier(f"vrrt:{_barriers}:{name}", int(timeout_s * 1000))
+
+
 def initialize(coordinator_address: str | None = None, num_processes: int | None = None,
                process_id: int | None = None, local_device_ids=None) -> None:
     """``jax.distributed.initialize`` with the CPU collectives set (idempotent)."""

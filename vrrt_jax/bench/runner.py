@@ -530,6 +530,9 @@ class Executor:
         if self.multiprocess:
             from jax.experimental import multihost_utils
 
+            from vrrt_jax.bench.distributed import barrier
+
+            barrier("batch planned")
             return jax.tree.map(np.asarray, multihost_utils.process_allgather(out, tiled=True))
         return jax.tree.map(np.asarray, jax.device_get(out))
 
@@ -939,6 +942,9 @@ def run(spec: RunSpec, *, log: Callable[[str], None] | None = None) -> dict:
                 if executor.multiprocess:  # every process must take the same decision
                     from jax.experimental import multihost_utils
 
+                    from vrrt_jax.bench.distributed import barrier
+
+                    barrier("time limit")
                     late = bool(multihost_utils.broadcast_one_to_all(np.asarray(late)))
                 if late:
                     stopped_early = True
@@ -979,9 +985,9 @@ def run(spec: RunSpec, *, log: Callable[[str], None] | None = None) -> dict:
     if executor.multiprocess:
         # Process 0 checks and writes each batch after the others are done with it; wait for it here so
         # that no process reaches jax.distributed's shutdown barrier long before the others.
-        from jax.experimental import multihost_utils
+        from vrrt_jax.bench.distributed import barrier
 
-        multihost_utils.sync_global_devices("vrrt bench run: results written")
+        barrier("results written")
     summary = {
         "out": spec.out,
         "ran": planned,  # jobs planned (on every process; process 0 writes their records)
@@ -1003,6 +1009,9 @@ def _broadcast_jobs(groups: list[list[Job]], skipped: dict, tasks: Sequence[Task
     """Process 0's job list on every process (its results file decides what is left to do)."""
     from jax.experimental import multihost_utils
 
+    from vrrt_jax.bench.distributed import barrier
+
+    barrier("job list")
     payload = json.dumps({
         "groups": [[[j.task.task_id, j.method.name, j.seed, None if j.target is None else [float(x) for x in j.target]]
                     for j in g] for g in groups],
