@@ -9,6 +9,8 @@ batch of problems is split over every device of every host with
 every process with ``multihost_utils.process_allgather``; process 0 writes the
 results file. Which tasks run is decided from process 0's results file and
 broadcast (``multihost_utils.broadcast_one_to_all``), so the hosts always agree.
+Each of these collectives waits first at a barrier of the coordination
+service (``gather``, ``broadcast_from_first``): a host may arrive minutes late.
 
 Set-up (the same on every host, only the process id differs)::
 
@@ -31,7 +33,7 @@ import os
 
 # A process reaches a collective only after its own share of a batch, and shares differ (compilation,
 # iterations, a loaded machine). gloo's CPU collectives give up after 30 s, so every cross-process
-# collective is preceded by a barrier of the coordination service, whose wait is ours to choose.
+# collective here is preceded by a barrier of the coordination service, whose wait is ours to choose.
 BARRIER_TIMEOUT_S = 6 * 3600
 _barriers = 0
 
@@ -49,6 +51,24 @@ def barrier(name: str, timeout_s: float = BARRIER_TIMEOUT_S) -> None:
 
     _barriers += 1
     distributed.global_state.client.wait_at_barrier(f"vrrt:{_barriers}:{name}", int(timeout_s * 1000))
+
+
+def gather(tree, name: str):
+    """Every process's rows of ``tree`` (sharded over the problem axis), on every process, as NumPy."""
+    import jax
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    barrier(name)
+    return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+
+
+def broadcast_from_first(x, name: str):
+    """Process 0's ``x`` (a NumPy array) on every process."""
+    from jax.experimental import multihost_utils
+
+    barrier(name)
+    return multihost_utils.broadcast_one_to_all(x)
 
 
 def initialize(coordinator_address: str | None = None, num_processes: int | None = None,

@@ -528,12 +528,9 @@ class Executor:
 
     def fetch(self, out):
         if self.multiprocess:
-            from jax.experimental import multihost_utils
+            from vrrt_jax.bench.distributed import gather
 
-            from vrrt_jax.bench.distributed import barrier
-
-            barrier("batch planned")
-            return jax.tree.map(np.asarray, multihost_utils.process_allgather(out, tiled=True))
+            return gather(out, "batch planned")
         return jax.tree.map(np.asarray, jax.device_get(out))
 
 
@@ -940,12 +937,9 @@ def run(spec: RunSpec, *, log: Callable[[str], None] | None = None) -> dict:
             for start in range(0, len(jobs), batch):
                 late = spec.time_limit is not None and time.perf_counter() - t_start > spec.time_limit
                 if executor.multiprocess:  # every process must take the same decision
-                    from jax.experimental import multihost_utils
+                    from vrrt_jax.bench.distributed import broadcast_from_first
 
-                    from vrrt_jax.bench.distributed import barrier
-
-                    barrier("time limit")
-                    late = bool(multihost_utils.broadcast_one_to_all(np.asarray(late)))
+                    late = bool(broadcast_from_first(np.asarray(late), "time limit"))
                 if late:
                     stopped_early = True
                     break
@@ -1007,21 +1001,18 @@ def run(spec: RunSpec, *, log: Callable[[str], None] | None = None) -> dict:
 
 def _broadcast_jobs(groups: list[list[Job]], skipped: dict, tasks: Sequence[Task], methods: Sequence[Method]):
     """Process 0's job list on every process (its results file decides what is left to do)."""
-    from jax.experimental import multihost_utils
+    from vrrt_jax.bench.distributed import broadcast_from_first
 
-    from vrrt_jax.bench.distributed import barrier
-
-    barrier("job list")
     payload = json.dumps({
         "groups": [[[j.task.task_id, j.method.name, j.seed, None if j.target is None else [float(x) for x in j.target]]
                     for j in g] for g in groups],
         "skipped": skipped,
     }).encode()
-    n = int(multihost_utils.broadcast_one_to_all(np.asarray(len(payload), np.int64)))
+    n = int(broadcast_from_first(np.asarray(len(payload), np.int64), "job list size"))
     buf = np.zeros(n, np.uint8)
     if jax.process_index() == 0:
         buf[:] = np.frombuffer(payload, np.uint8)
-    data = json.loads(bytes(np.asarray(multihost_utils.broadcast_one_to_all(buf), np.uint8)).decode())
+    data = json.loads(bytes(np.asarray(broadcast_from_first(buf, "job list"), np.uint8)).decode())
     by_id = {t.task_id: t for t in tasks}
     by_name = {m.name: m for m in methods}
     out = [[Job(by_id[tid], by_name[name], int(seed), None if tgt is None else np.asarray(tgt, np.float32))
