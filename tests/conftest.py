@@ -24,6 +24,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
 import vrrt_jax  # noqa: E402,F401  (GL backend before mujoco)
 from vrrt_jax.robots import ROBOT_NAMES, get_robot  # noqa: E402
 
+_LIBC = ctypes.CDLL("libc.so.6")
+
 
 def pytest_collection_modifyitems(config, items):
     """Modules with a test marked ``slow`` first (each keeps its order): the two xdist workers take
@@ -37,9 +39,9 @@ def _free_compiled_programs(request):
     """Drop every compiled program after each test module.
 
     Kept for the whole run, compiled programs grew one process past CI's 24 GiB (killed at test 381
-    of 425). Dropped after each module, a worker goes back to about 1 GiB between modules (peaks:
-    7 GiB in test_refine, 12 GiB in test_numerics). Later modules reload what they need from the
-    persistent cache.
+    of 425). Dropped after each module, a worker goes back to about 1 GiB between modules (one
+    module alone peaks at a few GiB: test_numerics at 4.3 GiB from a cold cache). Later modules
+    reload what they need from the persistent cache.
     """
     yield
     jax.clear_caches()
@@ -48,11 +50,8 @@ def _free_compiled_programs(request):
     if os.environ.get("VRRT_TEST_RSS_LOG"):
         with open(os.environ["VRRT_TEST_RSS_LOG"], "a") as f:  # where the memory goes, module by module
             rss = int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            f.write(f"{os.getpid()} {request.module.__name__} rss_after={rss:.0f}MiB peak={peak:.0f}MiB\n")
-
-
-_LIBC = ctypes.CDLL("libc.so.6")
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # the worker's, since it started
+            f.write(f"{os.getpid()} {request.module.__name__} rss_after={rss:.0f}MiB worker_peak={peak:.0f}MiB\n")
 
 
 @pytest.fixture(params=ROBOT_NAMES)
