@@ -1,10 +1,18 @@
 #!/usr/bin/env bash
 # Resume the committed Tab. 1 / Tab. 2 runs on a GPU within one device call (under 10 min).
 #   source benchmarks/device_setup.sh && VRRT_COMMIT=<sha> bash benchmarks/device_tab1.sh OUTDIR
-# Environment: ROBOTS (default panda), KIND (motion: Tab. 1, default; pose: Tab. 2), METHODS
-# (default table1 or table2 by KIND), SIZE (240), PER_BIN (20), BATCH (32 problems per vmapped
-# call), RUN_S (seconds after which no new batch starts, 360).
-# Each results file benchmarks/results/runs/tab{1,2}_<robot>_<size>.jsonl is copied to OUTDIR
+# Environment:
+#   ROBOTS    comma-separated robots (default panda)
+#   KIND      motion (Tab. 1, default) or pose (Tab. 2)
+#   METHODS   default table1 or table2 by KIND
+#   SIZE      image size (240)
+#   PER_BIN   tasks per bin (20)
+#   BATCH     problems per vmapped call (32)
+#   RUN_S     seconds after which no new batch starts (360)
+#   DATASET   dataset folder, {robot} replaced (default benchmarks/data/bench_{robot})
+#   TAG       suffix of the results file name (default none)
+#   SET       space-separated KEY=VALUE overrides passed as --set (default none)
+# Each results file benchmarks/results/runs/tab{1,2}_<robot>_<size><tag>.jsonl is copied to OUTDIR
 # (unless an earlier invocation in the same call already put it there) and resumed there
 # (finished tasks are skipped), so fetch OUTDIR's files back over the committed ones.
 # Compilations go to a persistent cache, so a second call on the same warm machine skips them.
@@ -19,16 +27,20 @@ case $kind in
   pose) table=tab2 methods=${METHODS:-table2} ;;
   *) echo "KIND must be motion or pose, not $kind" >&2; exit 2 ;;
 esac
+sets=()
+for s in ${SET:-}; do sets+=(--set "$s"); done
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for robot in $(echo "${ROBOTS:-panda}" | tr , ' '); do
-  name=${table}_${robot}_${size}
+  name=${table}_${robot}_${size}${TAG:-}
+  dataset=${DATASET:-benchmarks/data/bench_\{robot\}}
+  dataset=${dataset//\{robot\}/$robot}
   for ext in jsonl meta.json; do
     if [ ! -f "$out/$name.$ext" ] && [ -f "benchmarks/results/runs/$name.$ext" ]; then
       cp "benchmarks/results/runs/$name.$ext" "$out/" && chmod u+w "$out/$name.$ext"
     fi
   done
-  timeout $(( ${RUN_S:-360} + 200 )) python -m vrrt_jax.cli bench run --dataset "benchmarks/data/bench_$robot" \
+  timeout $(( ${RUN_S:-360} + 200 )) python -m vrrt_jax.cli bench run --dataset "$dataset" \
     --kind "$kind" --out "$out/$name.jsonl" --methods "$methods" --per-bin "${PER_BIN:-20}" --size "$size" \
-    --problems-per-batch "${BATCH:-32}" --time-limit "${RUN_S:-360}" --quiet --json 2>&1 \
+    --problems-per-batch "${BATCH:-32}" --time-limit "${RUN_S:-360}" --quiet --json "${sets[@]}" 2>&1 \
     | grep -v "Warning\|^[WI][0-9]" | tail -c 1500
 done

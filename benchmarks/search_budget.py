@@ -105,7 +105,7 @@ def main(argv=None):
                        best_loss_curve=best.tolist(), error_curve=err.tolist(),
                        stops={str(tol): (lambda s: dict(iteration=s if s is not None else n,
                                                          error=float(err[s if s is not None else n]),
-                                                         fired=s is not None))(stop_iteration(best, tol, patience))
+                                                         fired=s is not None))(stop_iteration(best, tol, patience, relative=False))
                               for tol in TOLERANCES},
                        batch_seconds=seconds)
             records.append(rec)

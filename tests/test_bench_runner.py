@@ -75,6 +75,23 @@ def test_run_resume_and_records(dataset, tmp_path, capsys):
         assert r["psnr_mujoco"] == pytest.approx(psnr(rgb, goal), abs=1e-3)
         assert 10 < r["psnr"] < 60 and 10 < r["psnr_mujoco"] < 60
         assert r["settings"]["config"]["capacity"] == 128 and r["settings_hash"] == records[0]["settings_hash"]
+        # Anytime record: checkpoints the run reached, then its stop, whose answer is the final one.
+        a = r["anytime"]
+        assert a["iteration"][-1] == r["iterations"] and a["error"][-1] == pytest.approx(err, rel=1e-5)
+        assert a["loss"][-1] == pytest.approx(r["final_loss"], rel=1e-5)
+        assert all(t in (25, 50, 100, 200, 400, 800, 1600) for t in a["iteration"][:-1])
+        assert np.all(np.diff(a["seconds"]) >= 0) and a["seconds"][-1] <= r["seconds"] + 1e-9
+        # Every change of the best node, from the root on: losses fall, the last is the final node.
+        ch = r["changes"]
+        assert ch[0][0] == 0 and np.all(np.diff([c[1] for c in ch]) < 0) and ch[-1][2] == pytest.approx(err, rel=1e-5)
+        # Failure class from the loss at the true goal (rendered by the same objective).
+        assert r["psnr"] == pytest.approx(-10 * np.log10(r["final_mse"]), abs=1e-6)
+        assert r["final_mse"] == pytest.approx(r["final_loss"], rel=1e-4)
+        if r["success"]:
+            assert r["failure"] is None
+        else:
+            assert r["failure"] == ("collision" if not r["path_free"] else
+                                    "model" if r["goal_mse"] > r["final_mse"] else "search")
     assert records[0]["batch_problems"] == 1 and records[1]["batch_problems"] == 1
     meta = json.loads((tmp_path / "runs.meta.json").read_text())
     assert meta["methods"][records[0]["settings_hash"]]["settings"]["params"]["alpha"] == 0.04

@@ -5,14 +5,15 @@ node, the tree of every shorter run with the same key (each iteration only
 adds nodes, and the nodes a node was made from are already there). So one
 run answers, for every iteration budget and every stop tolerance at once:
 which node would have been the best, and when the rule would have fired.
-``benchmarks/search_budget.py`` uses this to choose the stop tolerance in
-our loss units; ``tests/test_bench_budget.py`` checks the replay against the
+``benchmarks/search_budget.py`` uses this to compare stop tolerances; ``tests/test_bench_budget.py`` checks the replay against the
 planner's own stop decision.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from vrrt_jax.planning import stopping
 
 
 def best_by_iteration(loss: np.ndarray, made_at: np.ndarray, valid: np.ndarray, n_iterations: int):
@@ -42,16 +43,10 @@ def best_by_iteration(loss: np.ndarray, made_at: np.ndarray, valid: np.ndarray, 
     return best_loss, per_idx[last_improvement]
 
 
-def stop_iteration(best_loss: np.ndarray, tolerance: float, patience: int) -> int | None:
+def stop_iteration(best_loss: np.ndarray, tolerance: float, patience: int, *, relative: bool) -> int | None:
     """The iteration at which the planner's stop rule fires on this best-loss curve, or None.
 
-    The planner's rule (``planning.vrrt``): after iteration t the stall count
-    grows by one if |best_{t-1} - best_t| < tolerance and resets to 0 otherwise;
-    planning stops once the count reaches ``patience``.
+    The rule of ``planning.stopping`` (relative or the paper's absolute one), replayed by
+    ``stopping.replay``.
     """
-    stall = 0
-    for t in range(1, len(best_loss)):
-        stall = stall + 1 if abs(best_loss[t - 1] - best_loss[t]) < tolerance else 0
-        if stall >= patience:
-            return t
-    return None
+    return stopping.replay(best_loss, tolerance, patience, relative)

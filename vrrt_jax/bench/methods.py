@@ -51,8 +51,9 @@ from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 KINDS = ("vrrt", "dr_robot", "prof_robot", "dr_robot_rrt_star", "rrt_star", "rrt_star_to")
 
 # The benchmark's base settings: the paper's (Sec. 4 and supplement), with a
-# tree large enough for its iteration limit at 32 expansions per iteration.
-BASE_CONFIG = dict(capacity=8192, batch_size=32, frontier_size=200)
+# tree large enough for the iteration limit (PlannerParams.max_iterations, 1000)
+# at 32 expansions per iteration, and an anytime record of every iteration.
+BASE_CONFIG = dict(capacity=32768, batch_size=32, frontier_size=200, history_length=2048)
 BASE_PARAMS: dict[str, Any] = {}
 BASE_DESCENT: dict[str, Any] = {}
 BASE_RRT: dict[str, Any] = {}

@@ -10,7 +10,12 @@ paper's layout with the paper's numbers (``paper.py``) in rows marked
 * Tab. 5: noisy goal hint; Fig. 6: the r and eta ablations (the paper has
   plots only: no paper rows but the default setting's); Tab. S1 (frontier
   strategies), Tab. S2 (optimizer states), Tab. 4 (beta1 / beta2);
-* Tab. S3: RRT* path length to each method's recovered goals.
+* Tab. S3: RRT* path length to each method's recovered goals;
+* success against budget: each method's SR after 25, 50, ... iterations and
+  the mean seconds to get there (``bench.anytime``), beside the paper's SR and
+  time, as a table and as plots (SR against iterations and against seconds);
+* failure classes: why the failed tasks failed (collision; model: the goal's
+  loss is above the final node's; search, by stop reason).
 
 The same (task, method, seed) found in several files counts once (the last
 file read wins; ``load_records`` says how many were dropped).
@@ -23,7 +28,7 @@ import json
 import os
 from typing import Iterable, Sequence
 
-from vrrt_jax.bench import metrics, paper
+from vrrt_jax.bench import anytime, metrics, paper
 from vrrt_jax.bench import methods as M
 from vrrt_jax.bench.runner import SCHEMA
 
@@ -275,6 +280,78 @@ def table_s3(records: Sequence[dict]) -> str:
     return "\n".join(lines + rows_out) + "\n"
 
 
+def anytime_table(records: Sequence[dict]) -> str:
+    """SR (%) and mean seconds after each iteration budget, per robot, method and bin."""
+    lines = []
+    for kind, methods_, ptable in (("motion", M.TABLE1_METHODS, paper.TABLE1), ("pose", M.TABLE2_METHODS, paper.TABLE2)):
+        grouped = metrics.group(records, kind)
+        for robot in [r for r in ROBOT_ORDER if r in grouped] + sorted(set(grouped) - set(ROBOT_ORDER)):
+            for method in [m for m in methods_ if m in grouped[robot]]:
+                bins = grouped[robot][method]
+                curves = {b: anytime.success_curve(rs) for b, rs in bins.items()}
+                budgets = sorted({t for c in curves.values() for t in c["iterations"]})
+                if not budgets:
+                    continue
+                if not lines:
+                    lines = ["### Success against budget", "",
+                             "SR (%) had each run stopped after that many iterations (a run that stopped earlier "
+                             "counts with its final answer), and below it the mean seconds per task to get there "
+                             "(amortised over a batch). *paper*: the paper's SR and Time at its own stop rule.", ""]
+                cols = ["Robot", "Method", "Bin", "n"] + [f"{t} it" for t in budgets] + ["at stop", "*paper* SR / Time"]
+                lines += [f"{kind} tasks, {paper.ROBOT_LABELS.get(robot, robot)}, {_label(method)}:", "", _row(cols),
+                          _row(["---"] * len(cols))]
+                ps = ptable.get(robot, {}).get(method, {})
+                for b in sorted(bins, key=float):
+                    c = curves[b]
+                    by_t = dict(zip(c["iterations"], zip(c["sr"], c["seconds"])))
+                    final = metrics.cell(bins[b])
+                    i = BIN_KEYS.index(b) if b in BIN_KEYS else None
+                    psr = ps.get("sr", [None] * 6)[i] if i is not None else None
+                    ptime = ps.get("time_s", [None] * 6)[i] if i is not None else None
+                    pcell = "–" if psr is None else f"{psr:.1f} / {_fmt(ptime, 2)}"
+                    sr_cells = [_fmt(by_t[t][0], 1) if t in by_t else "–" for t in budgets]
+                    s_cells = [_fmt(by_t[t][1], 2) + " s" if t in by_t else "" for t in budgets]
+                    mean_s = metrics._mean([r.get("seconds") for r in bins[b]])
+                    lines.append(_row([paper.ROBOT_LABELS.get(robot, robot), _label(method), b, final["n"], *sr_cells,
+                                       _fmt(final["sr"], 1), pcell]))
+                    lines.append(_row(["", "", "", "", *s_cells, _fmt(mean_s, 2) + " s", ""]))
+                lines.append("")
+    return "\n".join(lines) + "\n" if lines else ""
+
+
+FAILURE_COLUMNS = (("collision", "collision"), ("model", "model"), ("search:converged", "search (stalled)"),
+                   ("search:max_iterations", "search (iteration limit)"), ("search:capacity", "search (full tree)"),
+                   ("search:goal_reached", "search (explicit goal reached)"))
+
+
+def failure_table(records: Sequence[dict]) -> str:
+    """Counts of each failure class per robot, method and bin (records with a ``failure`` field)."""
+    rows = []
+    for kind in ("motion", "pose"):
+        grouped = metrics.group([r for r in records if "failure" in r], kind)
+        for robot in [r for r in ROBOT_ORDER if r in grouped] + sorted(set(grouped) - set(ROBOT_ORDER)):
+            for method in sorted(grouped[robot]):
+                for b, rs in sorted(grouped[robot][method].items(), key=lambda kv: float(kv[0])):
+                    counts = {key: 0 for key, _ in FAILURE_COLUMNS}
+                    for r in rs:
+                        f = r.get("failure")
+                        if f == "search":
+                            f = f"search:{r.get('stop_reason')}"
+                        if f in counts:
+                            counts[f] += 1
+                    n_fail = sum(1 for r in rs if not r.get("success"))
+                    rows.append(_row([kind, paper.ROBOT_LABELS.get(robot, robot), _label(method), b, len(rs), n_fail,
+                                      *(counts[k] for k, _ in FAILURE_COLUMNS)]))
+    if not rows:
+        return ""
+    cols = ["Kind", "Robot", "Method", "Bin", "n", "failed"] + [label for _, label in FAILURE_COLUMNS]
+    return "\n".join(["### Failure classes", "",
+                      "Why failed tasks failed: *model*: the true goal's loss under our Gaussians is above the final "
+                      "configuration's (the model prefers the wrong pose); *search*: it is below (a better "
+                      "configuration existed), by the run's stop reason; *collision*: the path collides.", "",
+                      _row(cols), _row(["---"] * len(cols)), *rows]) + "\n"
+
+
 def build_report(records: Sequence[dict], notes: dict | None = None, *, ablation_robot: str = "ur5e") -> str:
     parts = ["# vrrt_jax benchmark report", ""]
     if notes:
@@ -300,6 +377,8 @@ def build_report(records: Sequence[dict], notes: dict | None = None, *, ablation
         sr_table(records, M.BETA_ROWS, "Tab. 4: Adam moments", ablation_note + " Rows marked *paper*: Tab. 4, not ours.",
                  paper.TABLE_BETA, r, "beta1, beta2"),
         table_s3(records),
+        anytime_table(records),
+        failure_table(records),
     ]
     body = [s for s in sections if s]
     if not body:
@@ -324,6 +403,25 @@ def write_plots(records: Sequence[dict], out_dir: str, *, ablation_robot: str = 
             if data:
                 path = os.path.join(out_dir, f"sr_by_bin_{tag}_{robot}.png")
                 files.append(plot_success_by_bin(data, path, title=f"{paper.ROBOT_LABELS.get(robot, robot)}: {tag} SR by bin"))
+    from vrrt_jax.viz.plots import plot_success_curves
+
+    for kind, methods_, ptable in (("motion", M.TABLE1_METHODS, paper.TABLE1), ("pose", M.TABLE2_METHODS, paper.TABLE2)):
+        grouped = metrics.group(records, kind)
+        for robot in _robots(grouped):
+            curves = {}
+            for m in methods_:
+                for b, rs in grouped[robot].get(m, {}).items():
+                    c = anytime.success_curve(rs)
+                    if c["iterations"]:
+                        i = BIN_KEYS.index(b) if b in BIN_KEYS else None
+                        ps = ptable.get(robot, {}).get(m, {})
+                        c["paper_sr"] = ps.get("sr", [None] * 6)[i] if i is not None else None
+                        c["paper_time"] = ps.get("time_s", [None] * 6)[i] if i is not None else None
+                        curves[(_label(m), b)] = c
+            if curves:
+                path = os.path.join(out_dir, f"sr_by_budget_{kind}_{robot}.png")
+                files.append(plot_success_curves(curves, path, title=f"{paper.ROBOT_LABELS.get(robot, robot)}: "
+                                                 f"{kind} SR against budget"))
     s = metrics.summarize(records, "motion").get(ablation_robot, {})
     for tag, rows in (("r", M.R_ROWS), ("eta", M.ETA_ROWS)):
         data = {label: {b: c["sr"] for b, c in s[m].items()} for m, label in rows if m in s}

@@ -368,6 +368,9 @@ class Out(NamedTuple):
     n_nodes: Any
     goal_reached: Any  # RRT* kinds: the explicit goal was reached
     stage_q: Any  # dr_robot_rrt_star: Dr.Robot's estimate; else zeros
+    trace_q: Any  # [L, d] the method's answer after iteration t (0: the start): vRRT's best node, the descent iterate
+    trace_loss: Any  # [L] its visual loss
+    trace_points: Any  # [] valid rows of the trace (0 for the RRT* kinds, which have none)
 
 
 class Shared(NamedTuple):
@@ -388,6 +391,11 @@ def make_solve(method: Method) -> Callable:
     kind = method.kind
     config = method.planner_config()
     max_steps = int(method.descent_params().max_iterations)
+    trace_length = config.history_length + 1 if kind == "vrrt" else max_steps + 1
+    if kind == "vrrt" and int(method.planner_params().max_iterations) > config.history_length:
+        raise ValueError(f"method {method.name!r}: max_iterations ({int(method.planner_params().max_iterations)}) "
+                         f"exceeds history_length ({config.history_length}); the anytime record needs every "
+                         "iteration: raise config.history_length")
 
     def solve(shared: Shared, item: Item, params) -> Out:
         objective = dataclasses.replace(shared.objective, goal_rgb=item.goal_rgb)
@@ -397,25 +405,30 @@ def make_solve(method: Method) -> Callable:
         d = shared.q_start.shape[-1]
         zeros = jnp.zeros((d,), jnp.float32)
         false = jnp.asarray(False)
+        no_trace = (jnp.zeros((trace_length, d), jnp.float32), jnp.zeros((trace_length,), jnp.float32), jnp.int32(0))
         if kind == "vrrt":
             r = plan(config, params["vrrt"], problem, key)
+            # Row t: the best node after iteration t; row 0 the root (its loss is the tree's node 0).
+            nodes = jnp.concatenate([jnp.zeros((1,), jnp.int32), r.history.best_node])
+            losses = jnp.concatenate([r.tree.loss[:1], r.history.best_loss])
+            trace = (r.tree.q[nodes], losses, jnp.minimum(r.iterations + 1, trace_length))
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.tree.count, false, zeros)
+                       r.tree.count, false, zeros, *trace)
         if kind in ("dr_robot", "prof_robot"):
             fn = baselines.dr_robot if kind == "dr_robot" else baselines.prof_robot
             extra = {} if kind == "dr_robot" else {"key": key}
             r = fn(problem, params["descent"], max_steps, **extra)
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.path_points, false, zeros)
+                       r.path_points, false, zeros, r.iterates, r.losses, r.iterations + 1)
         if kind == "dr_robot_rrt_star":
             est = baselines.dr_robot(problem, params["descent"], max_steps)
             r = baselines.rrt_star(config, problem, est.final_q, key, params["rrt"])
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, est.iterations + r.iterations,
-                       r.stop_reason, r.tree.count, r.stop_reason == GOAL_REACHED, est.final_q)
+                       r.stop_reason, r.tree.count, r.stop_reason == GOAL_REACHED, est.final_q, *no_trace)
         if kind in ("rrt_star", "rrt_star_to"):
             r = baselines.rrt_star(config, problem, item.target, key, params["rrt"])
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.tree.count, r.stop_reason == GOAL_REACHED, zeros)
+                       r.tree.count, r.stop_reason == GOAL_REACHED, zeros, *no_trace)
         raise ValueError(f"unknown method kind {kind!r}")
 
     return solve
@@ -726,8 +739,10 @@ def _items(ctx: RobotContext, spec: RunSpec, jobs: Sequence[Job]) -> Item:
     return jax.tree.map(lambda *xs: np.stack(xs), *rows)
 
 
-def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: bool, psnr_db: float, goal: np.ndarray,
-            seconds: float, batch_seconds: float, n_batch: int, compile_s: float, stamp_short: dict) -> dict:
+def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: bool, final_mse: float, goal_mse: float,
+            goal: np.ndarray, seconds: float, batch_seconds: float, n_batch: int, compile_s: float,
+            seconds_per_iteration: float, stamp_short: dict) -> dict:
+    from vrrt_jax.bench import anytime
     from vrrt_jax.planning.vrrt import STOP_REASONS
 
     t, m = job.task, job.method
@@ -735,6 +750,7 @@ def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: boo
     path = np.asarray(out.path[:n], np.float64)
     final_q = np.asarray(out.final_q, np.float64)
     err = mean_joint_error(final_q, t.q_goal)
+    success = is_success(path_free, err) if t.kind == MOTION else bool(err < SUCCESS_JOINT_ERROR)
     rec = {
         "schema": SCHEMA,
         "task_id": t.task_id,
@@ -745,11 +761,14 @@ def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: boo
         "scene": t.scene,
         "method": m.name,
         "seed": job.seed,
-        "success": is_success(path_free, err) if t.kind == MOTION else bool(err < SUCCESS_JOINT_ERROR),
+        "success": success,
+        "failure": anytime.failure_class(success, path_free or t.kind != MOTION, final_mse, goal_mse),
         "mean_joint_error": err,
         "path_length": float(out.path_length),
         "seconds": seconds,
-        "psnr": psnr_db,
+        "psnr": psnr_from_mse(final_mse),
+        "final_mse": final_mse,
+        "goal_mse": goal_mse,
         "stop_reason": STOP_REASONS[int(out.stop_reason)],
         "iterations": int(out.iterations),
         "n_nodes": int(out.n_nodes),
@@ -759,12 +778,21 @@ def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: boo
         "final_q": [float(x) for x in final_q],
         "batch_seconds": batch_seconds,
         "batch_problems": n_batch,
+        "seconds_per_iteration": seconds_per_iteration,
         "compile_seconds": compile_s,
         "image_size": ctx.size,
         "settings": {g: dict(getattr(m, g)) for g in ("config", "params", "descent", "rrt") if getattr(m, g)},
         "settings_hash": settings_hash(m, spec, ctx.size, ctx.model["sha256"]),
         **stamp_short,
     }
+    points = int(out.trace_points)
+    if points:
+        rec["anytime"] = anytime.anytime_entries(out.trace_q, out.trace_loss, points, int(out.iterations), t.q_goal,
+                                                 seconds_per_iteration)
+    if m.kind == "vrrt":
+        rec["changes"] = anytime.change_points(out.trace_q, out.trace_loss, points, t.q_goal)
+    elif points and float(m.descent_params().stop_tolerance) < 0:  # stop rule off: keep every iterate for replays
+        rec["trace"] = anytime.full_trace(out.trace_q, out.trace_loss, points, t.q_goal)
     if m.hint_noise is not None:
         rec["hint_noise"] = m.hint_noise
     if m.kind in ("dr_robot_rrt_star", "rrt_star", "rrt_star_to"):
@@ -1027,12 +1055,18 @@ def _finish_batch(ctx: RobotContext, spec: RunSpec, chunk: Sequence[Job], out: O
     boxes = jax.tree.map(lambda *xs: np.stack(xs), *[ctx.boxes(ctx.scene(spec.dataset, j.task.scene)) for j in chunk])
     free = np.asarray(ctx.path_free(jnp.asarray(rows.path), jnp.asarray(rows.path_points), boxes))
     goals = np.stack([ctx.goal_image(spec.dataset, j.task)[None] for j in chunk])
-    mse = np.asarray(ctx.render_mse(ctx.shared.objective, jnp.asarray(rows.final_q), jnp.asarray(goals)))
+    # The final configurations and the true goals, rendered in one call: PSNR and the failure class.
+    q_goal = np.stack([np.asarray(j.task.q_goal, np.float32) for j in chunk])
+    mse = np.asarray(ctx.render_mse(ctx.shared.objective, jnp.concatenate([jnp.asarray(rows.final_q), q_goal]),
+                                    jnp.asarray(np.concatenate([goals, goals]))))
+    # The batch's loop ran as many trips as its longest problem (plus the root's): spread its time evenly.
+    trips = int(np.max(np.asarray(out.iterations))) + 1
+    per_iteration = batch_s / trips / n
     records = []
     for i, job in enumerate(chunk):
         row = jax.tree.map(lambda x: x[i], rows)
-        records.append(_record(ctx, spec, job, row, bool(free[i]), psnr_from_mse(float(mse[i])), goals[i][0],
-                               batch_s / n, batch_s, n, compile_s, stamp_short))
+        records.append(_record(ctx, spec, job, row, bool(free[i]), float(mse[i]), float(mse[n + i]), goals[i][0],
+                               batch_s / n, batch_s, n, compile_s, per_iteration, stamp_short))
     return records
 
 

@@ -9,9 +9,9 @@
   RRT*, built on the vRRT tree machinery (random steering with goal bias and
   rewiring, no visual gradients).
 
-All are pure and jit-able like ``plan``; the stop rule is the paper's: the
-loss changed by less than ``stop_tolerance`` for ``patience`` consecutive
-iterations, or ``max_iterations``.
+All are pure and jit-able like ``plan`` and stop by the same rule
+(``planning.stopping``, on the lowest loss of the iterates so far), or at
+``max_iterations``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from vrrt_jax.planning import stopping
 from vrrt_jax.planning.objectives import ConfigurationGoal
 from vrrt_jax.planning.rrt_star import segment_free
 from vrrt_jax.planning.shortcut import path_length, shortcut
@@ -37,7 +38,8 @@ class DescentParams:
     learning_rate, beta1, beta2: Adam on q.
     collision_weight: Prof.Robot's penalty weight (0 for Dr.Robot).
     collision_margin: distance (m) below which the penalty acts.
-    stop_tolerance, patience, max_iterations: the paper's stop rule.
+    stop_tolerance, patience, relative_stop, max_iterations: the stop rule
+      (``planning.stopping``), as vRRT's ``PlannerParams``.
     edge_resolution: per-joint resolution (rad) of the smoothing checks.
     """
 
@@ -48,13 +50,16 @@ class DescentParams:
     collision_margin: Any = 0.02
     stop_tolerance: Any = 1e-4
     patience: Any = 100
+    relative_stop: Any = True
     max_iterations: Any = 1000
     edge_resolution: Any = 0.01
 
 
 class DescentResult(NamedTuple):
     """path [T, d] with ``path_points`` valid rows (the iterates, or their
-    smoothing); final_q [d]; final_loss []; iterations []; stop_reason []."""
+    smoothing); final_q [d]; final_loss []; iterations []; stop_reason [];
+    iterates [T, d] and losses [T]: iterate t (the start at 0) and its visual
+    loss (without penalty); rows past ``iterations`` repeat the last."""
 
     path: jax.Array
     path_points: jax.Array
@@ -63,6 +68,8 @@ class DescentResult(NamedTuple):
     final_loss: jax.Array
     iterations: jax.Array
     stop_reason: jax.Array
+    iterates: jax.Array
+    losses: jax.Array
 
 
 def gradient_descent(problem: Problem, params: DescentParams, max_steps: int, *, smooth_attempts: int = 0,
@@ -75,35 +82,43 @@ def gradient_descent(problem: Problem, params: DescentParams, max_steps: int, *,
     opt = optax.adam(params.learning_rate, b1=params.beta1, b2=params.beta2)
 
     def total(q):
+        """(loss + penalty, its gradient, the visual loss alone)."""
         loss, grad = problem.objective.value_and_grad(q)
         if isinstance(params.collision_weight, (int, float)) and params.collision_weight == 0:
-            return loss, grad
+            return loss, grad, loss
         pen, pen_grad = jax.value_and_grad(
             lambda x: jnp.square(jax.nn.relu(params.collision_margin - problem.validity.signed_distance(x)))
         )(q)
-        return loss + params.collision_weight * pen, grad + params.collision_weight * pen_grad
+        return loss + params.collision_weight * pen, grad + params.collision_weight * pen_grad, loss
 
     q0 = problem.q_start.astype(jnp.float32)
-    loss0, grad0 = total(q0)
+    loss0, grad0, visual0 = total(q0)
     path = jnp.zeros((max_steps + 1,) + q0.shape, q0.dtype).at[0].set(q0)
+    losses = jnp.zeros((max_steps + 1,), jnp.float32).at[0].set(visual0)
+    # The rule watches the lowest total loss of the iterates so far (the paper's literal rule
+    # compares consecutive values: with relative_stop False that is the same for a descending run).
+    stall0 = stopping.update(stopping.init(), loss0, params.stop_tolerance, params.relative_stop)
 
     def running(c):
-        q, s, loss, grad, i, stall, path = c
-        return (i < jnp.minimum(params.max_iterations, max_steps)) & (stall < params.patience)
+        q, s, loss, grad, i, stall, best, path, losses = c
+        return (i < jnp.minimum(params.max_iterations, max_steps)) & (stall.count < params.patience)
 
     def body(c):
-        q, s, loss, grad, i, stall, path = c
+        q, s, loss, grad, i, stall, best, path, losses = c
         updates, s = opt.update(grad, s, q)
         q = jnp.clip(optax.apply_updates(q, updates), problem.lower, problem.upper)
-        new_loss, new_grad = total(q)
-        stall = jnp.where(jnp.abs(new_loss - loss) < params.stop_tolerance, stall + 1, 0)
-        return q, s, new_loss, new_grad, i + 1, stall, path.at[i + 1].set(q)
+        new_loss, new_grad, visual = total(q)
+        watched = jnp.where(params.relative_stop, jnp.minimum(best, new_loss), new_loss)
+        stall = stopping.update(stall, watched, params.stop_tolerance, params.relative_stop)
+        return (q, s, new_loss, new_grad, i + 1, stall, jnp.minimum(best, new_loss), path.at[i + 1].set(q),
+                losses.at[i + 1].set(visual))
 
-    q, _, _, _, iters, stall, path = jax.lax.while_loop(
-        running, body, (q0, opt.init(q0), loss0, grad0, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), path)
-    )
+    init = (q0, opt.init(q0), loss0, grad0, jnp.zeros((), jnp.int32), stall0, loss0, path, losses)
+    q, _, _, _, iters, stall, _, path, losses = jax.lax.while_loop(running, body, init)
     n = iters + 1
     path = jnp.where(jnp.arange(path.shape[0])[:, None] < n, path, q)
+    losses = jnp.where(jnp.arange(losses.shape[0]) < n, losses, losses[iters])
+    iterates = path
     if smooth_attempts > 0:
         key = jax.random.key(0) if key is None else key
         path, n = shortcut(
@@ -114,8 +129,8 @@ def gradient_descent(problem: Problem, params: DescentParams, max_steps: int, *,
             key,
         )
     final_loss, _ = problem.objective.value_and_grad(q)
-    stop = jnp.where(stall >= params.patience, CONVERGED, MAX_ITERATIONS).astype(jnp.int32)
-    return DescentResult(path, n, path_length(path, n), q, final_loss, iters, stop)
+    stop = jnp.where(stall.count >= params.patience, CONVERGED, MAX_ITERATIONS).astype(jnp.int32)
+    return DescentResult(path, n, path_length(path, n), q, final_loss, iters, stop, iterates, losses)
 
 
 def dr_robot(problem: Problem, params: DescentParams = DescentParams(), max_steps: int = 1000) -> DescentResult:

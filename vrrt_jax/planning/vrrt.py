@@ -21,8 +21,9 @@ One planning iteration expands a batch of ``B`` parents (paper Sec. 3):
 Children within the limits whose node and edge are collision-free get their
 loss and gradient computed once (cached for their own children), are attached
 RRT*-style to the cheapest free neighbour, rewire their neighbours, and are
-appended to the tree. Planning stops when the best loss changed by less than
-``stop_tolerance`` for ``patience`` consecutive iterations, at
+appended to the tree. Planning stops when the search has stalled
+(``planning.stopping``: by default the best loss improved by less than the
+fraction ``stop_tolerance`` over ``patience`` iterations), at
 ``max_iterations``, or when the tree is full. The path to the best node is
 then shortcut.
 
@@ -41,6 +42,7 @@ import jax.numpy as jnp
 from vrrt_jax.planning import frontier as frontier_lib
 from vrrt_jax.planning import optimizers
 from vrrt_jax.planning import progress as progress_lib
+from vrrt_jax.planning import stopping
 from vrrt_jax.planning.rrt_star import choose_parents, neighbours, rewire, segment_free
 from vrrt_jax.planning.shortcut import path_length, shortcut
 from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, HINT, Tree, init_tree, insert, nearest, path_to
@@ -130,8 +132,12 @@ class PlannerParams:
     hint_ratio: share of exploiting slots steered toward the hint (if given).
     rewire_radius: RRT* neighbourhood radius (rad).
     edge_resolution: largest per-joint gap between edge checks (rad).
-    stop_tolerance, patience: stop when the best loss moved less than this
-      for ``patience`` consecutive iterations.
+    stop_tolerance, patience, relative_stop: the stop rule
+      (``planning.stopping``). With ``relative_stop`` (default) planning stops
+      once the best loss improved by less than the fraction ``stop_tolerance``
+      over ``patience`` iterations; without it, once it changed by less than
+      ``stop_tolerance`` (loss units) in each of ``patience`` consecutive
+      iterations (the paper's rule: ``stopping.PAPER_STOP``).
     goal_loss: stop as soon as the best loss is at most this (-inf: never).
     max_iterations: iteration limit.
     """
@@ -152,15 +158,18 @@ class PlannerParams:
     edge_resolution: Any = 0.01
     stop_tolerance: Any = 1e-4
     patience: Any = 100
+    relative_stop: Any = True
     goal_loss: Any = -float("inf")
     max_iterations: Any = 1000
 
     def as_arrays(self) -> "PlannerParams":
         """Every field as a JAX array of its natural dtype (ints stay ints)."""
         ints = {"top_k", "patience", "max_iterations"}
+        bools = {"relative_stop"}
         return PlannerParams(
             **{
-                f.name: jnp.asarray(getattr(self, f.name), jnp.int32 if f.name in ints else jnp.float32)
+                f.name: jnp.asarray(getattr(self, f.name),
+                                    bool if f.name in bools else jnp.int32 if f.name in ints else jnp.float32)
                 for f in dataclasses.fields(self)
             }
         )
@@ -192,6 +201,7 @@ class History(NamedTuple):
     """Per-iteration records [history_length] (rows past ``iterations`` are padding)."""
 
     best_loss: jax.Array
+    best_node: jax.Array  # index of the best node after the iteration
     tree_size: jax.Array
     explored: jax.Array  # nodes added by exploration this iteration
     exploited: jax.Array  # nodes added by gradient steps (and hints)
@@ -230,7 +240,7 @@ class _Carry(NamedTuple):
     key: jax.Array
     iteration: jax.Array
     best_loss: jax.Array
-    stall: jax.Array
+    stall: stopping.Stall
     history: History
     rooted: jax.Array  # [] bool: the root's loss and gradient are known (after the loop's first trip)
 
@@ -356,13 +366,15 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     if config.rewire_neighbours > 0:
         tree, n_rewired = rewire(tree, new_index, nb_idx, nb_dist, nb_free)
 
-    best = jnp.min(jnp.where(tree.valid, tree.loss, jnp.inf))
-    stall = jnp.where(jnp.abs(carry.best_loss - best) < params.stop_tolerance, carry.stall + 1, 0)
+    best_node = jnp.argmin(jnp.where(tree.valid, tree.loss, jnp.inf)).astype(jnp.int32)
+    best = tree.loss[best_node]
+    stall = stopping.update(carry.stall, best, params.stop_tolerance, params.relative_stop)
     added = new_index >= 0
     h = carry.history
     i = carry.iteration
     history = History(
         best_loss=h.best_loss.at[i].set(best, mode="drop"),
+        best_node=h.best_node.at[i].set(best_node, mode="drop"),
         tree_size=h.tree_size.at[i].set(tree.count, mode="drop"),
         explored=h.explored.at[i].set(jnp.sum(added & (kind == EXPLORE)), mode="drop"),
         exploited=h.exploited.at[i].set(jnp.sum(added & (kind != EXPLORE)), mode="drop"),
@@ -371,7 +383,8 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     progress_lib.emit(config.progress_every, jnp.where(carry.rooted, i + 1, 0), best, tree.count)
     grown = _Carry(tree, key, i + 1, best, stall, history, jnp.ones((), bool))
     root_tree = carry.tree._replace(loss=carry.tree.loss.at[0].set(loss[0]), grad=carry.tree.grad.at[0].set(grad[0]))
-    rooted = carry._replace(tree=root_tree, best_loss=loss[0], rooted=jnp.ones((), bool))
+    rooted = carry._replace(tree=root_tree, best_loss=loss[0], rooted=jnp.ones((), bool),
+                            stall=stopping.update(carry.stall, loss[0], params.stop_tolerance, params.relative_stop))
     return jax.tree.map(lambda g, r: jnp.where(carry.rooted, g, r), grown, rooted)
 
 
@@ -388,18 +401,19 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
     H = config.history_length
     history = History(
         best_loss=jnp.full((H,), jnp.nan, jnp.float32),
+        best_node=jnp.zeros((H,), jnp.int32),
         tree_size=jnp.zeros((H,), jnp.int32),
         explored=jnp.zeros((H,), jnp.int32),
         exploited=jnp.zeros((H,), jnp.int32),
         rewired=jnp.zeros((H,), jnp.int32),
     )
-    carry = _Carry(tree, key, jnp.zeros((), jnp.int32), jnp.full((), jnp.inf, jnp.float32), jnp.zeros((), jnp.int32),
+    carry = _Carry(tree, key, jnp.zeros((), jnp.int32), jnp.full((), jnp.inf, jnp.float32), stopping.init(),
                    history, jnp.zeros((), bool))
 
     def running(c: _Carry):
         return ~c.rooted | (
             (c.iteration < params.max_iterations)
-            & (c.stall < params.patience)
+            & (c.stall.count < params.patience)
             & (c.best_loss > params.goal_loss)
             & (c.tree.count + config.batch_size <= config.capacity)
         )
@@ -407,7 +421,7 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
     carry = jax.lax.while_loop(running, lambda c: _iteration(config, params, problem, c), carry)
     tree = carry.tree
     stop_reason = jnp.select(
-        [carry.best_loss <= params.goal_loss, carry.stall >= params.patience, carry.iteration >= params.max_iterations],
+        [carry.best_loss <= params.goal_loss, carry.stall.count >= params.patience, carry.iteration >= params.max_iterations],
         [GOAL_REACHED, CONVERGED, MAX_ITERATIONS],
         CAPACITY,
     ).astype(jnp.int32)

@@ -176,6 +176,41 @@ def plot_success_by_bin(summary: dict, out: str, *, title: str = "Success rate b
     return _save(fig, out)
 
 
+def plot_success_curves(curves: dict, out: str, *, title: str = "Success rate against budget") -> str:
+    """Two panels, SR (%) against iterations and against seconds.
+
+    ``curves[(method, bin)] = {"iterations", "sr", "seconds"}`` (``bench.anytime.success_curve``),
+    optionally with ``paper_sr`` and ``paper_time``: drawn as a marker in the seconds panel.
+    One colour per bin, one line style per method.
+    """
+    fig, (ax_it, ax_s) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    bins = sorted({b for _, b in curves}, key=float)
+    methods = list(dict.fromkeys(m for m, _ in curves))
+    colours = {b: plt.cm.viridis(i / max(len(bins) - 1, 1)) for i, b in enumerate(bins)}
+    styles = ["-", "--", ":", "-."]
+    for (method, b), c in curves.items():
+        style = styles[methods.index(method) % len(styles)]
+        label = f"{method}, {b} rad"
+        ax_it.plot(c["iterations"], c["sr"], style, marker="o", ms=3, color=colours[b], label=label)
+        ax_s.plot(c["seconds"], c["sr"], style, marker="o", ms=3, color=colours[b])
+        if c.get("paper_sr") is not None and c.get("paper_time") is not None:
+            ax_s.plot([c["paper_time"]], [c["paper_sr"]], marker="*", ms=11, color=colours[b], mec="black", mew=0.6,
+                      linestyle="none")
+    ax_it.set_xscale("log", base=2)
+    ax_s.set_xscale("log")
+    ax_it.set_xlabel("iterations")
+    ax_s.set_xlabel("seconds per task (amortised over a batch)")
+    ax_it.set_ylabel("success rate (%)")
+    ax_it.set_ylim(0, 100)
+    for ax in (ax_it, ax_s):
+        ax.grid(alpha=0.3)
+    ax_s.plot([], [], marker="*", ms=11, color="grey", mec="black", linestyle="none", label="paper (SR, Time)")
+    ax_s.legend(fontsize=7, loc="lower right")
+    ax_it.legend(fontsize=7, loc="upper left", ncol=1 + len(curves) // 10)
+    fig.suptitle(title)
+    return _save(fig, out)
+
+
 PLAN_ARRAYS_FORMAT = "vrrt-plan-arrays"
 
 

@@ -1,0 +1,125 @@
+"""Choose the stop rule's tolerance from runs grown with the rule off.
+
+    python benchmarks/stop_rule.py --results RUN.jsonl [RUN.jsonl ...] [--patience 100]
+                                   [--tolerances 0.001,0.003,...] [--max-loss 2] [--out DIR]
+
+Reads ``vrrt bench run`` records of runs made with ``stop_tolerance=-1`` (the
+rule off): vRRT's records keep every change of the best node, the descent
+baselines' every iterate (``bench.anytime``). A run with the rule off contains
+every shorter run, so ``anytime.replay_stop`` says exactly when each rule
+would have fired and what it would have returned. For every method this
+tabulates, per tolerance (relative rule, and the paper's absolute 1e-4): the
+success rate, the mean iteration and the mean seconds at the stop, against the
+full budget's success rate.
+
+The choice (printed and recorded): the largest relative tolerance whose
+success rate, summed over the methods given, is at most ``--max-loss``
+successes below the full budget's. Run it on tuning tasks (a dataset made
+with another seed), never on the tasks a report shows.
+
+Writes ``benchmarks/results/stop_rule_<tag>.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections import defaultdict
+
+import numpy as np
+
+from vrrt_jax.bench import anytime
+from vrrt_jax.bench.runner import read_results
+from vrrt_jax.bench.stamp import markdown_table, stamp, write_results
+from vrrt_jax.planning.stopping import PAPER_STOP
+
+TOLERANCES = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+
+
+def evaluate(records, tolerances, patience):
+    """{method: {"full": {...}, "relative": {tol: {...}}, "paper": {...}}} over the records."""
+    by_method = defaultdict(list)
+    for r in records:
+        if anytime.replayable(r):
+            by_method[r["method"]].append(r)
+    out = {}
+    for method, rs in sorted(by_method.items()):
+        full = {"sr": 100.0 * np.mean([r["success"] for r in rs]), "iteration": float(np.mean([r["iterations"] for r in rs])),
+                "seconds": float(np.mean([r["iterations"] * (r.get("seconds_per_iteration") or 0.0) for r in rs])),
+                "n": len(rs)}
+
+        def summary(replays):
+            return {"sr": 100.0 * np.mean([x["success"] for x in replays]),
+                    "iteration": float(np.mean([x["iteration"] for x in replays])),
+                    "seconds": float(np.mean([x["seconds"] for x in replays])),
+                    "fired": int(sum(x["iteration"] < r["iterations"] for x, r in zip(replays, rs))),
+                    "n_success": int(sum(x["success"] for x in replays))}
+
+        rel = {str(t): summary([anytime.replay_stop(r, t, patience, True) for r in rs]) for t in tolerances}
+        paper = summary([anytime.replay_stop(r, PAPER_STOP["stop_tolerance"], PAPER_STOP["patience"], False) for r in rs])
+        out[method] = {"full": {**full, "n_success": int(sum(r["success"] for r in rs))}, "relative": rel,
+                       "paper": paper}
+    return out
+
+
+def choose(results, tolerances, max_loss):
+    """The largest tolerance losing at most ``max_loss`` successes (summed over methods) to the full budget."""
+    ok = []
+    for t in tolerances:
+        lost = sum(m["full"]["n_success"] - m["relative"][str(t)]["n_success"] for m in results.values())
+        if lost <= max_loss:
+            ok.append(t)
+    return max(ok) if ok else min(tolerances)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results", nargs="+", required=True)
+    p.add_argument("--patience", type=int, default=100)
+    p.add_argument("--tolerances", default=",".join(map(str, TOLERANCES)))
+    p.add_argument("--max-loss", type=int, default=2, help="successes the chosen tolerance may lose, all methods")
+    p.add_argument("--tag", default="")
+    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    args = p.parse_args(argv)
+    tolerances = sorted(float(x) for x in args.tolerances.split(","))
+    records = [r for f in args.results for r in read_results(f, "--results")]
+    results = evaluate(records, tolerances, args.patience)
+    if not results:
+        raise SystemExit("no replayable records (run with --set stop_tolerance=-1)")
+    chosen = choose(results, tolerances, args.max_loss)
+    devices = sorted({str(r.get("device")) for r in records})
+    sizes = sorted({int(r.get("image_size", 0)) for r in records})
+    tasks = sorted({r["task_id"] for r in records})
+    meta = stamp({"results": [os.path.relpath(f) for f in args.results], "patience": args.patience,
+                  "tolerances": tolerances, "max_loss": args.max_loss, "record_devices": devices,
+                  "image_sizes": sizes, "tasks": tasks})
+    rows = []
+    for method, m in results.items():
+        f = m["full"]
+        rows.append([method, "full budget (rule off)", f["n"], f"{f['sr']:.1f}", f"{f['iteration']:.0f}",
+                     f"{f['seconds']:.2f}", "–"])
+        for t in tolerances:
+            x = m["relative"][str(t)]
+            mark = " **(chosen)**" if t == chosen else ""
+            rows.append(["", f"relative {t:g}{mark}", f["n"], f"{x['sr']:.1f}", f"{x['iteration']:.0f}",
+                         f"{x['seconds']:.2f}", x["fired"]])
+        x = m["paper"]
+        rows.append(["", "paper: absolute 1e-4", f["n"], f"{x['sr']:.1f}", f"{x['iteration']:.0f}", f"{x['seconds']:.2f}",
+                     x["fired"]])
+    md = ("# Stop rule: tolerance chosen on runs grown with the rule off\n\n"
+          + f"Records: {', '.join(meta['settings']['results'])} ({len(tasks)} tasks; devices {', '.join(devices)}; "
+            f"image size {', '.join(map(str, sizes))}). Replayed with patience {args.patience} "
+            "(`benchmarks/stop_rule.py`, `bench.anytime.replay_stop`); seconds are amortised per task.\n\n"
+          + markdown_table(["method", "rule", "tasks", "SR (%)", "mean stop iteration", "mean seconds", "fired"], rows)
+          + f"\nChosen: relative tolerance **{chosen:g}** (the largest losing at most {args.max_loss} successes, all "
+            "methods together, against the full budget).\n")
+    stem = os.path.join(args.out, "stop_rule" + (f"_{args.tag}" if args.tag else ""))
+    write_results(stem, {**meta, "results": results, "chosen": chosen}, md)
+    print(md)
+    print(json.dumps({"chosen": chosen}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
