@@ -181,7 +181,8 @@ def test_compositor_vjp_on_feature_tables():
     feats = jnp.asarray(feats)
     counts = jnp.asarray(counts)
 
-    out_x, vjp_x = jax.vjp(lambda f: _composite_custom(cfg, f, counts, pix), feats)
+    starts = jnp.arange(T, dtype=jnp.int32) * B  # the XLA compositor reads the table as one flat list
+    out_x, vjp_x = jax.vjp(lambda f: _composite_custom(cfg, f.reshape(T * B, 10), starts, counts, pix), feats)
     out_p, vjp_p = jax.vjp(lambda f: pallas_composite.composite(pallas(cfg), f, counts, pix), feats)
     for a, b in zip(out_p, out_x):
         np.testing.assert_allclose(a, b, atol=1e-5)

@@ -267,12 +267,16 @@ def test_render_chunk_plans_the_same_tree_under_vmap():
     """Evaluating the new nodes a few at a time (lax.map) changes memory, not the plan."""
     batch, keys, _ = two_problems()
     params = PlannerParams(max_iterations=20)
-    whole = jax.jit(jax.vmap(lambda p, k: plan(CFG, params, p, k)))(batch, keys)
-    chunked_cfg = dataclasses.replace(CFG, render_chunk=5)  # 16 expansions: chunks of 5, 5, 5 and 1
-    chunked = jax.jit(jax.vmap(lambda p, k: plan(chunked_cfg, params, p, k)))(batch, keys)
-    np.testing.assert_array_equal(np.asarray(chunked.tree.count), np.asarray(whole.tree.count))
-    np.testing.assert_allclose(np.asarray(chunked.tree.q), np.asarray(whole.tree.q), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(chunked.tree.loss), np.asarray(whole.tree.loss), rtol=1e-6)
+    whole_cfg = dataclasses.replace(CFG, render_chunk=0)
+    whole = jax.jit(jax.vmap(lambda p, k: plan(whole_cfg, params, p, k)))(batch, keys)
+    for chunk in (5, 1, None):  # 16 expansions: chunks of 5, 5, 5 and 1; one at a time; the backend's choice
+        chunked_cfg = dataclasses.replace(CFG, render_chunk=chunk)
+        chunked = jax.jit(jax.vmap(lambda p, k: plan(chunked_cfg, params, p, k)))(batch, keys)
+        np.testing.assert_array_equal(np.asarray(chunked.tree.count), np.asarray(whole.tree.count))
+        np.testing.assert_allclose(np.asarray(chunked.tree.q), np.asarray(whole.tree.q), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(chunked.tree.loss), np.asarray(whole.tree.loss), rtol=1e-6)
+    assert dataclasses.replace(CFG, render_chunk=None).resolved_render_chunk() == (1 if jax.default_backend() == "cpu"
+                                                                                   else 0)
     with pytest.raises(ValueError, match="render_chunk"):
         PlannerConfig(batch_size=16, render_chunk=17)
 

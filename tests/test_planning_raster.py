@@ -36,7 +36,8 @@ def test_shipped_models_render_without_overflow(robot, size):
 
 
 def test_settings_by_size_and_overrides(robot):
-    assert planning_raster(96).tile_size == planning_raster(256).tile_size == 8
+    assert planning_raster(96).tile_size == planning_raster(128).tile_size == 4
+    assert planning_raster(192).tile_size == planning_raster(256).tile_size == 8
     assert planning_raster(480).tile_size == 16
     assert planning_raster(96).max_gaussians_per_tile >= planning_raster(240).max_gaussians_per_tile
     assert all(planning_raster(s).active_tile_fraction == 0.5 for s in (64, 240, 480))

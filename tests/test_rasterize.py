@@ -636,8 +636,11 @@ def test_active_tiles_match_full_compositing_and_count_what_they_drop():
 
     g_full = jax.grad(loss)(g, full_cfg)
     g_half = jax.grad(loss)(g, half_cfg)
+    scale = max(float(np.abs(np.asarray(a)).max()) for a in jax.tree.leaves(g_full))
     for a, b in zip(jax.tree.leaves(g_full), jax.tree.leaves(g_half)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)  # summation order differs
+        # Summation order differs (tile groups of other sizes, the backward's pixel-moment products);
+        # the quaternions of these round Gaussians get rounding noise only.
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * scale)
 
     # One tile only: the other non-empty tiles are dropped and counted.
     one = jit_render(RasterConfig(active_tile_fraction=1.0 / 36))(g, cam, bg)
@@ -679,3 +682,16 @@ def test_tile_groups_change_nothing():
             for a, b in zip(jax.tree.leaves(g_base), jax.tree.leaves(grads)):
                 np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * float(np.abs(a).max()))  # summation order
     assert np.count_nonzero(np.asarray(base.alpha) > 0.01) > 0.3 * 80 * 64  # the scene fills many tiles
+
+
+def test_fast_exponential_is_accurate():
+    """``exp_neg`` (the compositor's exp for x <= 0) against float64 NumPy, and its derivative."""
+    from vrrt_jax.render.rasterize import exp_neg
+
+    x = np.concatenate([-np.geomspace(1e-8, 87.0, 200_001), [0.0, -1e-30]]).astype(np.float32)
+    got = np.asarray(jax.jit(exp_neg)(jnp.asarray(x)), np.float64)
+    want = np.exp(x.astype(np.float64))
+    assert np.max(np.abs(got / want - 1.0)) < 4e-7
+    assert float(exp_neg(jnp.float32(-200.0))) == pytest.approx(np.exp(-87.0), rel=1e-6)  # clamped, finite
+    d = jax.vmap(jax.grad(exp_neg))(jnp.asarray([-3.0, -0.5, 0.0], jnp.float32))
+    np.testing.assert_allclose(d, np.exp([-3.0, -0.5, 0.0]), rtol=1e-6)

@@ -145,6 +145,7 @@ def load_gaussians(robot, model_path: str | None):
 
 
 def render_gaussians(robot, q, camera, model_path: str | None) -> np.ndarray:
+    import jax
     import jax.numpy as jnp
 
     from vrrt_jax.kinematics import make_kinematics
@@ -152,9 +153,10 @@ def render_gaussians(robot, q, camera, model_path: str | None) -> np.ndarray:
     from vrrt_jax.render.rasterize import RasterConfig
 
     rg = load_gaussians(robot, model_path)
-    out = render_q(rg, make_kinematics(robot), jnp.asarray(q, jnp.float32), camera, jnp.ones(3),
-                   RasterConfig(max_gaussians_per_tile=1024))
-    return np.asarray(out.rgb)
+    raster = RasterConfig(max_gaussians_per_tile=1024)
+    # One compiled program (cached across runs), not op by op.
+    render = jax.jit(lambda rg, kin, q, camera: render_q(rg, kin, q, camera, jnp.ones(3), raster).rgb)
+    return np.asarray(render(rg, make_kinematics(robot), jnp.asarray(q, jnp.float32), camera))
 
 
 def cmd_fit(args) -> int:
@@ -330,6 +332,9 @@ def cmd_plot(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="vrrt", description="Visual-RRT: plan robot motions toward goal images.")
+    p.add_argument("--compile-cache", metavar="DIR",
+                   help="persistent JAX compilation cache folder, or 'off' (default: $VRRT_COMPILE_CACHE, else "
+                        "$JAX_COMPILATION_CACHE_DIR, else ~/.cache/vrrt_jax/jax)")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("robots", help="list the built-in robots")
@@ -416,8 +421,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from vrrt_jax import compile_cache
+
     try:
         args = build_parser().parse_args(argv)
+        compile_cache.enable(compile_cache.resolve(args.compile_cache))
         return args.fn(args)
     except (CliError, *USER_ERRORS) as e:
         msg = str(e).splitlines()[0] if str(e) else e.__class__.__name__

@@ -79,9 +79,12 @@ class PlannerConfig:
       nearest-node parent, or one drawn twice in a batch) explores around it
       instead. The paper does not say; False gives the plain rule.
     render_chunk: render the ``batch_size`` new nodes of an iteration this
-      many at a time (``lax.map``) instead of all at once; 0, the default,
-      renders all at once. Bounds memory: at 480² the 32 x 32 renders of 32
-      problems planned at once need 86 GiB, more than an H100 has.
+      many at a time (``lax.map``) instead of all at once (0). Bounds memory:
+      at 480² the 32 x 32 renders of 32 problems planned at once need 86 GiB,
+      more than an H100 has. None, the default, picks by backend at trace
+      time: 1 on the CPU, where a vmapped render runs every image to the
+      slowest one's chunk count and out of cache (one at a time was 1.6-2x
+      faster at 96²), 0 elsewhere.
     """
 
     capacity: int = 4096
@@ -96,7 +99,7 @@ class PlannerConfig:
     history_length: int = 2048
     progress_every: int = 0
     exploit_once: bool = True
-    render_chunk: int = 0
+    render_chunk: int | None = None
 
     def __post_init__(self):
         if self.frontier_strategy not in frontier_lib.FRONTIER_STRATEGIES:
@@ -112,8 +115,15 @@ class PlannerConfig:
             raise ValueError("edge_points and shortcut_points must be at least 2")
         if self.progress_every < 0:
             raise ValueError(f"progress_every must be >= 0 (0: no progress reports), got {self.progress_every}")
-        if not 0 <= self.render_chunk <= self.batch_size:
-            raise ValueError(f"render_chunk must be in [0, batch_size={self.batch_size}] (0: all at once), got {self.render_chunk}")
+        if self.render_chunk is not None and not 0 <= self.render_chunk <= self.batch_size:
+            raise ValueError(f"render_chunk must be None (by backend) or in [0, batch_size={self.batch_size}] "
+                             f"(0: all at once), got {self.render_chunk}")
+
+    def resolved_render_chunk(self) -> int:
+        """``render_chunk``, with None resolved for the default backend (1 on the CPU, else 0)."""
+        if self.render_chunk is not None:
+            return self.render_chunk
+        return 1 if jax.default_backend() == "cpu" else 0
 
 
 @jax.tree_util.register_dataclass
@@ -349,8 +359,9 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     keep = in_limits & moved & finite & edges_free[:, 0]
 
     q_eval = jnp.where(carry.rooted, safe_q, tree.q[0])
-    if 0 < config.render_chunk < config.batch_size:
-        loss, grad = jax.lax.map(problem.objective.value_and_grad, q_eval, batch_size=config.render_chunk)
+    render_chunk = config.resolved_render_chunk()
+    if 0 < render_chunk < config.batch_size:
+        loss, grad = jax.lax.map(problem.objective.value_and_grad, q_eval, batch_size=render_chunk)
     else:
         loss, grad = jax.vmap(problem.objective.value_and_grad)(q_eval)
     keep = keep & jnp.isfinite(loss) & jnp.all(jnp.isfinite(grad), axis=-1)

@@ -29,22 +29,22 @@ def planning_raster(size: int, **overrides) -> RasterConfig:
       default camera covers far fewer (the shipped Panda at 240^2: under 30 %
       of the 16-px tiles), so the image is the same and loss + gradient were
       4.4x faster (CPU, batch of 4 at 240^2).
-    * The per-tile budget must hold the busiest tile's hits. The smaller the
-      image, the more of the robot falls into one tile: the shipped Panda's
-      busiest 16-px tile holds 1,393 hits at 96^2 and about 500 at 480^2. A
-      budget of 256 dropped 2,000-3,500 hits per 96^2 render and cost 3-6 dB
-      of PSNR against MuJoCo (all three robots; 1-3 dB at 240^2). So: up to
-      128 px, 8-px tiles and a budget of 2,048; up to 256 px, 8-px tiles and
-      1,024; larger, 16-px tiles and 1,024 (8-px tiles with 16 tile hits per
-      Gaussian). Over 32 poses per robot, the start and 31 random ones, the
-      largest overflow was 0 at 96^2 and 240^2 and at most 1,100 hits (mean
-      under 140) at 320^2 and 480^2, from tightly folded random poses.
+    * The per-tile budget must hold the busiest tile's hits, and the smaller
+      the image, the more of the robot falls into one tile (a budget of 256
+      16-px tiles dropped 2,000-3,500 hits per 96^2 render and cost 3-6 dB).
+      Small tiles waste less: a pixel sees a few dozen of the Gaussians of its
+      tile, and at 96^2 the shipped robots' busiest 8-px tile holds about
+      1,400. So: up to 128 px, 4-px tiles (busiest 400-850 hits), a budget of
+      1,024 and 12 tile hits per Gaussian (about 3 used); up to 256 px, 8-px
+      tiles, 1,024 and 16; larger, 16-px tiles and 1,024. Over 64 poses per
+      robot (the start and 63 random ones) nothing was dropped at 96^2 or
+      192^2 (``benchmarks/bench_rasterizer.py --pairs``).
 
     Whatever is dropped is counted in the render's ``overflow``. ``overrides``
     replace fields (``RasterConfig``'s names).
     """
     if size <= 128:
-        base = RasterConfig(tile_size=8, max_gaussians_per_tile=2048, intersections_per_gaussian=16)
+        base = RasterConfig(tile_size=4, max_gaussians_per_tile=1024, intersections_per_gaussian=12, tile_groups=7)
     elif size <= 256:
         base = RasterConfig(tile_size=8, max_gaussians_per_tile=1024, intersections_per_gaussian=16)
     else:

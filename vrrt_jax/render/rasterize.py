@@ -3,22 +3,28 @@
 ``rasterize`` is jit-, vmap- and grad-compatible, and every shape is static:
 
 1. ``project_gaussians``: EWA projection of each Gaussian (world -> camera ->
-   pixels), 0.3 px^2 low-pass dilation, 3-sigma square extent, culling.
+   pixels), 0.3 px^2 low-pass dilation, culling. Its square extent is 3 sigma
+   (gsplat's), or less where the opacity is low: alpha = o exp(-Q/2) falls
+   below ``min_alpha`` at Q = 2 ln(o / min_alpha) (``exact_tiles``).
 2. Binning: one depth argsort per image gives integer ranks; every
-   (tile, Gaussian) hit gets the int32 key ``tile * N + rank``; one sort of the
-   keys orders hits by tile, then front to back; ``searchsorted`` gives each
-   tile's ``[start, end)`` range, and the first ``max_gaussians_per_tile`` hits
-   of every tile are gathered into a static [tiles, budget] table.
+   (tile, Gaussian) candidate of a Gaussian's square gets the int32 key
+   ``tile * N + rank``, or a sentinel where no pixel centre of the tile lies
+   inside the ellipse Q <= 2 ln(o / min_alpha) (``exact_tiles``: such a tile
+   would only skip the Gaussian at every pixel). One sort of the keys orders
+   the hits by tile, then front to back, in one flat [M] list;
+   ``searchsorted`` gives each tile's ``[start, start + count)`` range, of
+   which at most ``max_gaussians_per_tile`` are composited.
 3. Compositing, front to back in chunks of ``chunk_size`` Gaussians. Tiles
    sorted busiest first are split into ``tile_groups`` groups; in a group all
-   tiles step through the same chunk index (each chunk is vmapped over
-   tiles), and its loop ends after the group's busiest tile's last chunk or
-   once every pixel has stopped. A ``jax.custom_vjp`` walks the chunks back
-   to front in the backward pass and recovers the transmittance by dividing
-   by ``1 - alpha`` (gsplat's approach), so nothing per pixel and per
-   Gaussian is stored. ``RasterConfig(compositor="pallas")`` runs the same math as per-tile
-   Pallas kernels instead (``vrrt_jax.render.pallas_composite``; it crashed on
-   its first GPU run); this XLA loop stays the default and the reference.
+   tiles step through the same chunk index (each chunk, gathered from the
+   flat list, is vmapped over tiles), and its loop ends after the group's
+   busiest tile's last chunk or once every pixel has stopped. A
+   ``jax.custom_vjp`` walks the chunks back to front in the backward pass and
+   recovers the transmittance by dividing by ``1 - alpha`` (gsplat's
+   approach), so nothing per pixel and per Gaussian is stored.
+   ``RasterConfig(compositor="pallas")`` runs the same math as per-tile Pallas
+   kernels instead (``vrrt_jax.render.pallas_composite``); this XLA loop stays
+   the default and the reference.
 
 Pixel conventions are ``vrrt_jax.camera``'s: OpenCV axes, continuous pixel
 coordinates, pixel ``(v, u)`` evaluated at its centre ``(u + 0.5, v + 0.5)``.
@@ -119,9 +125,16 @@ class RasterConfig:
         below) or ``"pallas"``: the same math as per-tile Pallas kernels,
         forward and backward (``pallas_composite``), which keep the per pixel x
         Gaussian terms out of HBM. Interpreted on CPU; on GPU it targets the
-        Triton backend, where its first run crashed (see that module).
+        Triton backend (see that module).
         Needs ``custom_vjp``, a power-of-two ``tile_size`` and ``chunk_size``,
         and float32 inputs.
+      exact_tiles: pair a Gaussian with a tile only if its alpha reaches
+        ``min_alpha`` at some pixel centre of the tile: the square extent
+        shrinks to ``min(3, sqrt(2 ln(o / min_alpha)))`` sigma and an exact
+        ellipse-rectangle test drops the tiles of the square that the ellipse
+        misses. The image is the same (those pairs composite nothing); fewer
+        pairs are composited (about a fifth fewer for the shipped robots at
+        96^2). False: gsplat's 3-sigma square.
     """
 
     tile_size: int = 16
@@ -138,6 +151,7 @@ class RasterConfig:
     tile_groups: int = 5
     custom_vjp: bool = True
     compositor: str = "xla"
+    exact_tiles: bool = True
 
     def __post_init__(self):
         if self.tile_size < 1 or self.chunk_size < 1:
@@ -172,9 +186,11 @@ class Projected(NamedTuple):
       conics: [N, 3] upper triangle (a, b, c) of the inverse dilated 2D
         covariance, px^-2.
       depths: [N] camera-frame z of the centres, metres.
-      radii: [N] 3-sigma extent in pixels (integer-valued float, no gradient);
-        0 where culled.
+      radii: [N] square extent in pixels (integer-valued float, no gradient):
+        3 sigma, or less at low opacity (``RasterConfig.exact_tiles``); 0 where culled.
       valid: [N] bool, not culled.
+      cutoff: [N] the largest Q = d^T conic d (d in px) at which the alpha
+        still reaches ``min_alpha`` (inf without ``exact_tiles``; no gradient).
     """
 
     means2d: jax.Array
@@ -182,6 +198,7 @@ class Projected(NamedTuple):
     depths: jax.Array
     radii: jax.Array
     valid: jax.Array
+    cutoff: jax.Array
 
 
 class RenderOutput(NamedTuple):
@@ -274,11 +291,20 @@ def project_gaussians(
     conics = jnp.stack([c / det, -b / det, a / det], axis=-1)
     means2d = jnp.stack([fx * x * rz + cx, fy * y * rz + cy], axis=-1)
 
-    # 3-sigma extent from the larger eigenvalue (gsplat: floor 0.01 under the sqrt).
+    # Extent from the larger eigenvalue (gsplat: 3 sigma, floor 0.01 under the sqrt); at opacity o the
+    # alpha o exp(-Q / 2) reaches min_alpha only where Q <= 2 ln(o / min_alpha).
     a_, c_, det_ = (lax.stop_gradient(v) for v in (a, c, det))
     half_trace = 0.5 * (a_ + c_)
     lambda_max = half_trace + jnp.sqrt(jnp.maximum(0.01, half_trace * half_trace - det_))
-    radius = jnp.ceil(3.0 * jnp.sqrt(jnp.maximum(lambda_max, 0.0)))
+    if config.exact_tiles:
+        o = lax.stop_gradient(jnp.asarray(gaussians.opacities, dtype))
+        cutoff = 2.0 * jnp.log(jnp.maximum(o, 1e-30) / config.min_alpha)
+        cutoff = jnp.where(o > 0, cutoff, -1.0)
+        sigmas = jnp.sqrt(jnp.clip(cutoff, 0.0, 9.0))
+    else:
+        cutoff = jnp.full_like(z, jnp.inf)
+        sigmas = 3.0
+    radius = jnp.ceil(sigmas * jnp.sqrt(jnp.maximum(lambda_max, 0.0)))
     u, v = lax.stop_gradient(means2d[:, 0]), lax.stop_gradient(means2d[:, 1])
     on_screen = (u + radius > 0) & (u - radius < W) & (v + radius > 0) & (v - radius < H)
     finite = (
@@ -293,6 +319,7 @@ def project_gaussians(
         depths=p[:, 2],
         radii=jnp.where(valid, radius, 0.0),
         valid=valid,
+        cutoff=cutoff,
     )
 
 
@@ -300,13 +327,49 @@ def project_gaussians(
 # Binning into tiles.
 
 
+def _tile_touches_ellipse(proj: Projected, gid, tile_x, tile_y, tile_size: int):
+    """Whether some pixel centre of tile (tile_x, tile_y) lies where Q <= cutoff for Gaussian ``gid``.
+
+    Q(d) = d^T conic d is convex, so over the rectangle of the tile's pixel
+    centres it is 0 if the centre lies inside, else smallest on an edge; on
+    each edge it is a 1-D quadratic minimised in closed form and clamped.
+    A relative slack of 1e-4 keeps pixels at the threshold (float rounding).
+    """
+    ts = float(tile_size)
+    mx = lax.stop_gradient(proj.means2d[gid, 0])
+    my = lax.stop_gradient(proj.means2d[gid, 1])
+    ca, cb, cc = (lax.stop_gradient(proj.conics[gid, i]) for i in range(3))
+    x0 = tile_x.astype(mx.dtype) * ts + 0.5 - mx  # the rectangle relative to the centre
+    x1 = x0 + (ts - 1.0)
+    y0 = tile_y.astype(mx.dtype) * ts + 0.5 - my
+    y1 = y0 + (ts - 1.0)
+    safe_ca = jnp.where(ca > 0, ca, 1.0)
+    safe_cc = jnp.where(cc > 0, cc, 1.0)
+
+    def along_x(y):  # min over dx in [x0, x1] at fixed dy = y
+        dx = jnp.clip(-cb * y / safe_ca, x0, x1)
+        return ca * dx * dx + 2.0 * cb * dx * y + cc * y * y
+
+    def along_y(x):  # min over dy in [y0, y1] at fixed dx = x
+        dy = jnp.clip(-cb * x / safe_cc, y0, y1)
+        return ca * x * x + 2.0 * cb * x * dy + cc * dy * dy
+
+    q_min = jnp.minimum(jnp.minimum(along_x(y0), along_x(y1)), jnp.minimum(along_y(x0), along_y(x1)))
+    inside = (x0 <= 0) & (x1 >= 0) & (y0 <= 0) & (y1 >= 0)
+    cutoff = proj.cutoff[gid]
+    return inside | (q_min <= cutoff * (1.0 + 1e-4))
+
+
 def _bin_gaussians(proj: Projected, config: RasterConfig, tiles_x: int, tiles_y: int):
-    """Per-tile, front-to-back lists of Gaussian ids.
+    """Every tile's Gaussians, front to back, in one flat list.
 
     Returns:
-      ids: [num_tiles, budget] int32 Gaussian indices (padding is arbitrary).
-      counts: [num_tiles] int32 number of valid entries of each row.
-      overflow: [] int32 hits dropped by either static budget.
+      ids: [M] int32 Gaussian index of each slot, sorted by tile, then depth
+        (``M = N * intersections_per_gaussian + num_tiles``; slots past the
+        last hit are arbitrary).
+      starts: [num_tiles] int32 first slot of each tile.
+      counts: [num_tiles] int32 hits of each tile composited (at most ``max_gaussians_per_tile``).
+      overflow: [] int32 hits dropped by either static budget (candidates, for the list's).
     """
     n = proj.depths.shape[0]
     num_tiles = tiles_x * tiles_y
@@ -317,7 +380,7 @@ def _bin_gaussians(proj: Projected, config: RasterConfig, tiles_x: int, tiles_y:
     ts = float(config.tile_size)
     i32 = jnp.int32
 
-    # Tile rectangle [min, max) of each Gaussian (gsplat's isect_tiles).
+    # Tile rectangle [min, max) of each Gaussian's square (gsplat's isect_tiles).
     tile_r = proj.radii / ts
     tile_u = lax.stop_gradient(proj.means2d[:, 0]) / ts
     tile_v = lax.stop_gradient(proj.means2d[:, 1]) / ts
@@ -336,22 +399,26 @@ def _bin_gaussians(proj: Projected, config: RasterConfig, tiles_x: int, tiles_y:
     ends = jnp.cumsum(counts_by_rank, dtype=i32)
     total = ends[-1]
 
-    # Enumerate hits front to back: slot m belongs to rank g with ends[g-1] <= m < ends[g].
+    # Enumerate candidates front to back: slot m belongs to the rank g with ends[g-1] <= m < ends[g],
+    # the number of ends at or below m (a scatter and a cumulative sum: O(M), no search).
     m = jnp.arange(max_isects, dtype=i32)
-    rank = jnp.minimum(jnp.searchsorted(ends, m, side="right").astype(i32), n - 1)
+    marks = jnp.zeros(max_isects + 1, i32).at[jnp.minimum(ends, max_isects)].add(1)
+    rank = jnp.minimum(jnp.cumsum(marks[:-1], dtype=i32), n - 1)
     local = m - (ends[rank] - counts_by_rank[rank])
     gid = order[rank]
     width = jnp.maximum(x1 - x0, 1)[gid]
-    tile = (y0[gid] + local // width) * tiles_x + (x0[gid] + local % width)
-    keys = jnp.where(m < total, tile * n + rank, num_tiles * n)
+    tx, ty = x0[gid] + local % width, y0[gid] + local // width
+    hit = m < total
+    if config.exact_tiles:
+        hit = hit & _tile_touches_ellipse(proj, gid, tx, ty, config.tile_size)
+    keys = jnp.where(hit, (ty * tiles_x + tx) * n + rank, num_tiles * n)
     keys = lax.sort(keys)
 
     bounds = jnp.searchsorted(keys, jnp.arange(num_tiles + 1, dtype=i32) * n, side="left").astype(i32)
     starts, tile_counts = bounds[:-1], bounds[1:] - bounds[:-1]
     overflow = jnp.maximum(total - max_isects, 0) + jnp.sum(jnp.maximum(tile_counts - budget, 0))
-    slots = jnp.minimum(starts[:, None] + jnp.arange(budget, dtype=i32), max_isects - 1)
-    ids = order[keys[slots] % n]
-    return ids, jnp.minimum(tile_counts, budget), overflow.astype(i32)
+    ids = order[keys % n]
+    return ids, starts, jnp.minimum(tile_counts, budget), overflow.astype(i32)
 
 
 # ---------------------------------------------------------------------------
@@ -368,13 +435,45 @@ class _Carry(NamedTuple):
     depth: jax.Array  # [P] sum_i w_i z_i
 
 
+_LN2_HI, _LN2_LO = 0.693145751953125, 1.4286068203094172e-06  # ln 2 = hi + lo, hi exact in 9 bits
+_INV_FACTORIALS = tuple(1.0 / math.factorial(k) for k in range(8))
+
+
+@jax.custom_jvp
+def exp_neg(x: jax.Array) -> jax.Array:
+    """exp(x) for float32 x <= 0, about 5x faster than ``jnp.exp`` on XLA's CPU backend.
+
+    Cody-Waite reduction x = n ln 2 + r with |r| <= ln(2) / 2, a degree-7
+    Taylor polynomial for e^r (remainder under 6e-9) and 2^n from the exponent
+    bits: relative error about 2e-7 (``tests/test_rasterize.py``). Results
+    below 2^-126 flush to zero. Compositing evaluates one per pixel and
+    Gaussian, forward and backward; on a 2-core CPU ``jnp.exp`` was the
+    largest single cost of the backward pass.
+    """
+    x = jnp.maximum(x, -87.0)
+    n = jnp.round(x * (1.0 / math.log(2.0)))
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    p = _INV_FACTORIALS[7]
+    for c in _INV_FACTORIALS[6::-1]:
+        p = p * r + c
+    scale = lax.bitcast_convert_type((n.astype(jnp.int32) + 127) << 23, jnp.float32)
+    return p * scale
+
+
+@exp_neg.defjvp
+def _exp_neg_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    y = exp_neg(x)
+    return y, y * jnp.where(x > -87.0, dx, 0.0)
+
+
 def _chunk_alpha(config: RasterConfig, f: jax.Array, valid: jax.Array, pix: jax.Array):
     """Alpha of a chunk of Gaussians ``f`` [C, F] at pixel centres ``pix`` [P, 2]."""
     dx = f[None, :, _MX] - pix[:, 0:1]  # [P, C]
     dy = f[None, :, _MY] - pix[:, 1:2]
     ca, cb, cc = f[:, _CA], f[:, _CB], f[:, _CC]
     sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-    vis = jnp.exp(-jnp.maximum(sigma, 0.0))
+    vis = exp_neg(-jnp.maximum(sigma, 0.0))
     raw = f[:, _OPACITY] * vis
     alpha = jnp.minimum(raw, config.max_alpha)
     ok = valid[None, :] & (sigma >= 0) & (alpha >= config.min_alpha)
@@ -426,17 +525,25 @@ def _backward_chunk(config: RasterConfig, f, valid, pix, first, stop, g_rgb, g_d
     g_alpha = T * q - R / one_minus
     g_raw = jnp.where(keep & (raw < config.max_alpha), g_alpha, 0.0)
     g_sigma = -g_raw * raw
+    # Sums over the tile's pixels as products with pixel-coordinate moments: with d = m - u (u relative to
+    # the tile's centre, so the terms stay small), sum g dx = m S_1 - S_u, sum g dx^2 = m^2 S_1 -
+    # 2 m S_u + S_uu, ...: one [C, P] x [P, 6] product instead of five reductions over [P, C].
+    origin = 0.5 * (pix[0] + pix[-1])
+    u, v = pix[:, 0] - origin[0], pix[:, 1] - origin[1]
+    moments = jnp.stack([jnp.ones_like(u), u, v, u * u, u * v, v * v], axis=1)  # [P, 6]
+    s1, su, sv, suu, suv, svv = _matmul(g_sigma.T, moments).T  # each [C]
+    mx, my = f[:, _MX] - origin[0], f[:, _MY] - origin[1]
+    sdx, sdy = mx * s1 - su, my * s1 - sv
+    sdxx = (mx * mx) * s1 - 2.0 * mx * su + suu
+    sdyy = (my * my) * s1 - 2.0 * my * sv + svv
+    sdxy = (mx * my) * s1 - mx * sv - my * su + suv
     ca, cb, cc = f[:, _CA], f[:, _CB], f[:, _CC]
-    g_chunk = jnp.stack(
+    colour_depth = _matmul(w.T, jnp.concatenate([g_rgb, g_depth[:, None]], axis=1))  # [C, 4]
+    g_chunk = jnp.concatenate(
         [
-            jnp.sum(g_sigma * (ca * dx + cb * dy), axis=0),
-            jnp.sum(g_sigma * (cb * dx + cc * dy), axis=0),
-            jnp.sum(g_sigma * 0.5 * dx * dx, axis=0),
-            jnp.sum(g_sigma * dx * dy, axis=0),
-            jnp.sum(g_sigma * 0.5 * dy * dy, axis=0),
-            jnp.sum(g_raw * vis, axis=0),
-            *_matmul(w.T, g_rgb).T,
-            _matmul(w.T, g_depth),
+            jnp.stack([ca * sdx + cb * sdy, cb * sdx + cc * sdy, 0.5 * sdxx, sdxy, 0.5 * sdyy,
+                       jnp.sum(g_raw * vis, axis=0)], axis=-1),
+            colour_depth,
         ],
         axis=-1,
     )
@@ -455,20 +562,33 @@ def _init_carry(budget: int, pix: jax.Array) -> _Carry:
     )
 
 
-def _chunk_inputs(feats, counts, k, chunk):
-    """Chunk ``k`` of every tile: features [T, C, F], validity [T, C], first slot."""
+def _chunk_slots(feats, starts, counts, k, chunk):
+    """Slots [T, C] of chunk ``k`` of every tile in the flat list, their validity [T, C], the first index."""
     first = k * chunk
-    f = lax.dynamic_slice_in_dim(feats, first, chunk, axis=1)
-    valid = first + jnp.arange(chunk, dtype=jnp.int32) < counts[:, None]
-    return f, valid, first
+    j = first + jnp.arange(chunk, dtype=jnp.int32)
+    valid = j[None, :] < counts[:, None]
+    slots = jnp.where(valid, starts[:, None] + j[None, :], feats.shape[0])  # out of range where invalid
+    return slots, valid, first
 
 
-# All tiles advance through the same chunk index k (a scalar), so chunks are
-# plain slices; each chunk is vmapped over tiles.
+def _chunk_inputs(feats, starts, counts, k, chunk):
+    """Chunk ``k`` of every tile: features [T, C, F] (gathered from the flat [M, F] list), validity [T, C],
+    the first index, and the slots."""
+    slots, valid, first = _chunk_slots(feats, starts, counts, k, chunk)
+    f = jnp.take(feats, slots, axis=0, mode="fill", fill_value=0.0)
+    return f, valid, first, slots
+
+
+# All tiles of a group advance through the same chunk index k (a scalar); each chunk is vmapped over tiles.
 _TILES = (0, 0, 0, None, 0)
 
 
-def _composite_loop(config: RasterConfig, feats, counts, pix) -> _Carry:
+def _groups(config: RasterConfig, num_tiles: int) -> list[tuple[int, int]]:
+    edges = tile_group_edges(num_tiles, config.tile_groups)
+    return list(zip(edges, edges[1:]))
+
+
+def _composite_loop(config: RasterConfig, feats, starts, counts, pix) -> _Carry:
     """Front to back over chunks until every tile's list ends or all pixels stop."""
     chunk = config.chunk_size
     num_chunks = (jnp.max(counts) + chunk - 1) // chunk
@@ -480,62 +600,75 @@ def _composite_loop(config: RasterConfig, feats, counts, pix) -> _Carry:
 
     def body(state):
         k, carry = state
-        f, valid, first = _chunk_inputs(feats, counts, k, chunk)
+        f, valid, first, _ = _chunk_inputs(feats, starts, counts, k, chunk)
         return k + 1, step(f, valid, pix, first, carry)
 
-    _, carry = lax.while_loop(cond, body, (jnp.int32(0), _init_carry(feats.shape[1], pix)))
+    _, carry = lax.while_loop(cond, body, (jnp.int32(0), _init_carry(config.max_gaussians_per_tile, pix)))
     return carry
 
 
+def _composite_groups(config: RasterConfig, feats, starts, counts, pix) -> _Carry:
+    """``_composite_loop`` over each group of tiles (busiest first), concatenated."""
+    parts = [_composite_loop(config, feats, starts[a:b], counts[a:b], pix[a:b]) for a, b in _groups(config, len(counts))]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _composite_custom(config: RasterConfig, feats, counts, pix):
-    """Composite all tiles: feats [T, B, F], counts [T], pix [T, P, 2] ->
+def _composite_custom(config: RasterConfig, feats, starts, counts, pix):
+    """Composite tiles: feats [M, F] the flat front-to-back list, starts and counts [T] each tile's
+    range in it (tiles sorted busiest first, see ``RasterConfig.tile_groups``), pix [T, P, 2] ->
     rgb [T, P, 3], depth [T, P] (sum w z), transmittance [T, P]."""
-    carry = _composite_loop(config, feats, counts, pix)
+    carry = _composite_groups(config, feats, starts, counts, pix)
     return carry.rgb, carry.depth, carry.T
 
 
-def _composite_custom_fwd(config: RasterConfig, feats, counts, pix):
-    carry = _composite_loop(config, feats, counts, pix)
-    return (carry.rgb, carry.depth, carry.T), (feats, counts, pix, carry.T, carry.stop)
+def _composite_custom_fwd(config: RasterConfig, feats, starts, counts, pix):
+    carry = _composite_groups(config, feats, starts, counts, pix)
+    return (carry.rgb, carry.depth, carry.T), (feats, starts, counts, pix, carry.T, carry.stop)
 
 
 def _composite_custom_bwd(config: RasterConfig, res, cotangents):
-    """Back to front over chunks; nothing per pixel and Gaussian was stored."""
-    feats, counts, pix, T_final, stop = res
+    """Back to front over chunks, group by group into one cotangent of the flat list; nothing per
+    pixel and Gaussian was stored."""
+    feats, starts, counts, pix, T_final, stop = res
     g_rgb, g_depth, g_T = cotangents
     chunk = config.chunk_size
-    # Slots at or past min(count, last stop) never contributed to a tile.
-    last = jnp.max(jnp.minimum(counts, jnp.max(stop, axis=1)))
     step = jax.vmap(functools.partial(_backward_chunk, config), in_axes=(*_TILES, 0, 0, 0, 0))
+    grads = jnp.zeros_like(feats)
+    for a, b in _groups(config, len(counts)):
+        g_starts, g_counts, g_pix, g_stop = starts[a:b], counts[a:b], pix[a:b], stop[a:b]
+        g_cot = (g_rgb[a:b], g_depth[a:b])
 
-    def body(state):
-        k, T_after, R_after, grads = state
-        f, valid, first = _chunk_inputs(feats, counts, k, chunk)
-        g_chunk, T_before, R_before = step(f, valid, pix, first, stop, g_rgb, g_depth, T_after, R_after)
-        grads = lax.dynamic_update_slice_in_dim(grads, g_chunk, first, axis=1)
-        return k - 1, T_before, R_before, grads
+        def body(state, g_starts=g_starts, g_counts=g_counts, g_pix=g_pix, g_stop=g_stop, g_cot=g_cot):
+            k, T_after, R_after, grads = state
+            f, valid, first, slots = _chunk_inputs(feats, g_starts, g_counts, k, chunk)
+            g_chunk, T_before, R_before = step(f, valid, g_pix, first, g_stop, *g_cot, T_after, R_after)
+            grads = grads.at[slots].set(g_chunk, mode="drop")  # every valid slot belongs to one tile and chunk
+            return k - 1, T_before, R_before, grads
 
-    init = ((last + chunk - 1) // chunk - 1, T_final, g_T * T_final, jnp.zeros_like(feats))
-    *_, grads = lax.while_loop(lambda s: s[0] >= 0, body, init)
-    return grads, None, None
+        # Slots at or past min(count, last stop) never contributed to a tile.
+        last = jnp.max(jnp.minimum(g_counts, jnp.max(g_stop, axis=1)))
+        init = ((last + chunk - 1) // chunk - 1, T_final[a:b], g_T[a:b] * T_final[a:b], grads)
+        *_, grads = lax.while_loop(lambda s: s[0] >= 0, body, init)
+    return grads, None, None, None
 
 
 _composite_custom.defvjp(_composite_custom_fwd, _composite_custom_bwd)
 
 
-def _composite_autodiff(config: RasterConfig, feats, counts, pix):
-    """The same forward as a checkpointed scan over all chunks (reverse-mode friendly)."""
+def _composite_autodiff(config: RasterConfig, feats, starts, counts, pix):
+    """The same forward as a checkpointed scan over all chunks of all tiles (reverse-mode friendly)."""
     chunk = config.chunk_size
+    budget = config.max_gaussians_per_tile
     step = jax.vmap(functools.partial(_forward_chunk, config), in_axes=_TILES)
 
     @jax.checkpoint
     def body(carry, k):
-        f, valid, first = _chunk_inputs(feats, counts, k, chunk)
+        f, valid, first, _ = _chunk_inputs(feats, starts, counts, k, chunk)
         return step(f, valid, pix, first, carry), None
 
-    ks = jnp.arange(feats.shape[1] // chunk, dtype=jnp.int32)
-    carry, _ = lax.scan(body, _init_carry(feats.shape[1], pix), ks)
+    ks = jnp.arange(budget // chunk, dtype=jnp.int32)
+    carry, _ = lax.scan(body, _init_carry(budget, pix), ks)
     return carry.rgb, carry.depth, carry.T
 
 
@@ -582,15 +715,17 @@ class TileInputs(NamedTuple):
     """What compositing needs, from ``prepare_tiles`` (the stage before it).
 
     Attributes:
-      feats: [A, budget, 10] per-tile front-to-back Gaussian rows (centre,
-        conic, opacity, colour, depth) of the A composited tiles.
-      counts: [A] int32 valid rows of each tile.
+      feats: [M, 10] Gaussian rows (centre, conic, opacity, colour, depth) of
+        every (tile, Gaussian) hit, sorted by tile and front to back within a tile.
+      starts: [A] int32 each composited tile's first row in ``feats``.
+      counts: [A] int32 its number of rows (at most ``max_gaussians_per_tile``).
       pix: [A, tile_size^2, 2] pixel centres of those tiles.
       active: [A] int32 tile indices into the full row-major tile grid.
       overflow: [] int32 hits dropped by a static budget.
     """
 
     feats: jax.Array
+    starts: jax.Array
     counts: jax.Array
     pix: jax.Array
     active: jax.Array
@@ -605,7 +740,7 @@ def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = R
     tiles_x, tiles_y = math.ceil(W / ts), math.ceil(H / ts)
 
     proj = project_gaussians(gaussians, camera, config)
-    ids, counts, overflow = _bin_gaussians(proj, config, tiles_x, tiles_y)
+    ids, starts, counts, overflow = _bin_gaussians(proj, config, tiles_x, tiles_y)
 
     table = jnp.concatenate(
         [
@@ -620,13 +755,22 @@ def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = R
     # Padding slots gather arbitrary rows (masked by ``counts``); zero culled
     # rows so no garbage from them enters the compositing arithmetic.
     table = jnp.where(proj.valid[:, None], table, 0.0)
+    feats = table[ids]
     pix = jnp.asarray(_tile_pixel_centres(tiles_x, tiles_y, ts), dtype)
     num_tiles = tiles_x * tiles_y
     if _selects_tiles(config, num_tiles):
         _, active = lax.top_k(counts, _num_active(config, num_tiles))  # the busiest tiles, busiest first
         overflow = overflow + jnp.sum(counts) - jnp.sum(counts[active])
-        return TileInputs(table[ids[active]], counts[active], pix[active], active.astype(jnp.int32), overflow)
-    return TileInputs(table[ids], counts, pix, jnp.arange(num_tiles, dtype=jnp.int32), overflow)
+        return TileInputs(feats, starts[active], counts[active], pix[active], active.astype(jnp.int32), overflow)
+    return TileInputs(feats, starts, counts, pix, jnp.arange(num_tiles, dtype=jnp.int32), overflow)
+
+
+def padded_tiles(config: RasterConfig, tiles: TileInputs) -> jax.Array:
+    """[A, budget, 10]: each composited tile's rows of the flat list, zero past its count
+    (the layout of the per-tile Pallas kernels)."""
+    j = jnp.arange(config.max_gaussians_per_tile, dtype=jnp.int32)
+    slots = jnp.where(j[None, :] < tiles.counts[:, None], tiles.starts[:, None] + j[None, :], tiles.feats.shape[0])
+    return jnp.take(tiles.feats, slots, axis=0, mode="fill", fill_value=0.0)
 
 
 def _num_active(config: RasterConfig, num_tiles: int) -> int:
@@ -646,12 +790,14 @@ def tile_group_edges(num_tiles: int, groups: int) -> list[int]:
 
 
 def compositor(config: RasterConfig):
-    """The compositing function ``(config, feats, counts, pix) -> (rgb, depth, T)`` per tile."""
+    """The compositing function ``(config, tiles: TileInputs) -> (rgb, depth, T)``, each [A, P, ...]."""
     if config.compositor == "pallas":
         from vrrt_jax.render import pallas_composite  # Pallas imports only when asked for
 
-        return pallas_composite.composite
-    return _composite_custom if config.custom_vjp else _composite_autodiff
+        return lambda config, tiles: pallas_composite.composite(config, padded_tiles(config, tiles), tiles.counts,
+                                                                 tiles.pix)
+    flat = _composite_custom if config.custom_vjp else _composite_autodiff
+    return lambda config, tiles: flat(config, tiles.feats, tiles.starts, tiles.counts, tiles.pix)
 
 
 def rasterize(
@@ -684,10 +830,7 @@ def rasterize(
     tiles_x, tiles_y = math.ceil(W / ts), math.ceil(H / ts)
     num_tiles = tiles_x * tiles_y
     tiles = prepare_tiles(gaussians, camera, config)
-    composite = compositor(config)
-    edges = tile_group_edges(tiles.counts.shape[0], config.tile_groups)
-    parts = [composite(config, tiles.feats[a:b], tiles.counts[a:b], tiles.pix[a:b]) for a, b in zip(edges, edges[1:])]
-    rgb, depth, T = (jnp.concatenate(x) for x in zip(*parts))
+    rgb, depth, T = compositor(config)(config, tiles)
     if _selects_tiles(config, num_tiles):  # scatter the composited tiles into the grid
         P = ts * ts
         rgb = jnp.zeros((num_tiles, P, 3), dtype).at[tiles.active].set(rgb)
