@@ -66,7 +66,8 @@ def test_files_it_writes(executed):
     for name in ("final.png", "overlay.png", "strip.png", "tree.png", "progress.png"):
         img = iio.imread(out / name)
         assert img.ndim == 3 and img.std() > 1, name
-    assert iio.imread(out / "overlay.png").shape[:2] == (160, 160)
+    side = iio.imread(out / "overlay.png").shape[0]  # drawn at 480 px and cropped around the robot
+    assert iio.imread(out / "overlay.png").shape[:2] == (side, side) and 64 <= side <= 480
     rows = json.loads((out / "bench.json").read_text())
     assert [r["seed"] for r in rows] == [1, 2, 3]
     for r in rows:

@@ -20,7 +20,8 @@ from vrrt_jax.scene import Scene
 
 SIZE = 32
 GAP = 4  # viz.animation.side_by_side
-STRIP_POSES = 6  # viz.animation.path_strip
+STRIP_POSES = 6  # viz.animation.write_comparison_images
+FACTOR = 15  # the comparison images are drawn at 15 x 32 = 480 px (display=480), then cropped
 GOAL_Q = "0.2,-0.2,0.2,0.1,-0.1,0.1"
 
 
@@ -92,12 +93,14 @@ def test_quiet_prints_nothing_and_progress_changes_nothing(plan_run, tmp_path, c
 
 
 def test_images_and_videos_are_valid(plan_dir):
-    final = iio.imread(plan_dir / "final.png")
-    assert final.shape == (SIZE, 2 * SIZE + GAP, 3) and not_blank(final)
     overlay = iio.imread(plan_dir / "overlay.png")
-    assert overlay.shape == (SIZE, SIZE, 3) and not_blank(overlay)
+    side = overlay.shape[0]
+    assert overlay.shape == (side, side, 3) and not_blank(overlay)
+    assert 64 <= side <= FACTOR * SIZE  # larger than the goal image, at most the whole frame
+    final = iio.imread(plan_dir / "final.png")
+    assert final.shape == (side, 2 * side + GAP, 3) and not_blank(final)
     strip = iio.imread(plan_dir / "strip.png")
-    assert strip.shape == (SIZE, STRIP_POSES * SIZE + (STRIP_POSES - 1) * GAP, 3) and not_blank(strip)
+    assert strip.shape == (side, STRIP_POSES * side + (STRIP_POSES - 1) * GAP, 3) and not_blank(strip)
     n_frames = min(60, max(12, 4 * len(result(plan_dir)["path"])))
     gif = iio.imread(plan_dir / "path.gif")
     # Pillow merges identical consecutive GIF frames (summing their durations),
@@ -115,30 +118,41 @@ def test_images_and_videos_are_valid(plan_dir):
 
 
 def test_image_contents(plan_dir):
-    """The overlay is the blend of the final render and the goal; the left half
-    of final.png is the final pose (robot only, as in the goal), the right half
-    the goal; the strip starts
-    at the start pose; the animation shows the goal inset and the obstacles."""
+    """The comparison images are drawn at 15x the goal's size and cropped to a
+    square holding the robot along the path and in the goal: the overlay is the
+    blend of the final render and the (pixel-repeated) goal; the left half of
+    final.png is the final pose (robot only, as in the goal), the right half the
+    goal; the strip starts at the start pose, obstacles drawn; the animation
+    shows the goal inset and the obstacles."""
     from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions
+    from vrrt_jax.viz.animation import crop_box, resample_path, upscale
 
     robot = get_robot("ur5e")
     goal = iio.imread(plan_dir.parent / "goal.png")[..., :3].astype(float)
-    final = iio.imread(plan_dir / "final.png")[..., :3].astype(float)
-    np.testing.assert_array_equal(final[:, SIZE + GAP:], goal)
-    overlay = iio.imread(plan_dir / "overlay.png")[..., :3].astype(float)
-    assert np.abs(overlay - 0.5 * (final[:, :SIZE] + goal)).max() <= 1.5
-
     r = result(plan_dir)
     scene = Scene.load(str(plan_dir.parent / "scene.json"))
     camera = robot.camera(SIZE)
-    with MujocoRenderer(robot, scene, width=SIZE, height=SIZE) as mj:
-        start_boxes = mj.render(np.asarray(r["path"][0]), camera, RenderOptions(show_obstacles=True), depth=False).rgb
-        start_plain = mj.render(np.asarray(r["path"][0]), camera, RenderOptions(show_obstacles=False), depth=False).rgb
-        end_plain = mj.render(np.asarray(r["path"][-1]), camera, RenderOptions(show_obstacles=False), depth=False).rgb
-    start_boxes, start_plain, end_plain = (255 * x for x in (start_boxes, start_plain, end_plain))
-    np.testing.assert_allclose(final[:, :SIZE], end_plain, atol=1.0)  # robot only, like the goal
+    big = camera.resized(FACTOR * SIZE)
+    path = np.asarray(r["path"])
+    with MujocoRenderer(robot, scene, width=big.width, height=big.height) as mj:
+        poses = mj.render_batch(resample_path(path, STRIP_POSES), big, RenderOptions(show_obstacles=True), depth=False)
+        end = mj.render(path[-1], big, RenderOptions(show_obstacles=False), depth=False)
+    goal_big = upscale(goal, FACTOR)
+    x0, y0, x1, y1 = crop_box(np.concatenate([poses.mask, end.mask[None], np.any(np.abs(goal_big - 255) > 5, -1)[None]]))
+    side = x1 - x0
+    assert y1 - y0 == side and poses.mask[:, y0:y1, x0:x1].sum() == poses.mask.sum()  # no part of the robot cut off
+    final = iio.imread(plan_dir / "final.png")[..., :3].astype(float)
+    np.testing.assert_array_equal(final[:, side + GAP:], goal_big[y0:y1, x0:x1])
+    np.testing.assert_allclose(final[:, :side], 255 * end.rgb[y0:y1, x0:x1], atol=1.0)  # robot only, like the goal
+    overlay = iio.imread(plan_dir / "overlay.png")[..., :3].astype(float)
+    assert np.abs(overlay - 0.5 * (final[:, :side] + final[:, side + GAP:])).max() <= 1.5
     strip = iio.imread(plan_dir / "strip.png")[..., :3].astype(float)
-    np.testing.assert_allclose(strip[:, :SIZE], start_boxes, atol=1.0)
+    np.testing.assert_allclose(strip[:, :side], 255 * poses.rgb[0][y0:y1, x0:x1], atol=1.0)
+
+    with MujocoRenderer(robot, scene, width=SIZE, height=SIZE) as mj:
+        start_boxes = mj.render(path[0], camera, RenderOptions(show_obstacles=True), depth=False).rgb
+        start_plain = mj.render(path[0], camera, RenderOptions(show_obstacles=False), depth=False).rgb
+    start_boxes, start_plain = 255 * start_boxes, 255 * start_plain
 
     # Goal inset in the top-right corner of every frame (framed by a dark line).
     h = max(int(SIZE * 0.3), 8)

@@ -6,6 +6,10 @@
 * ``overlay``: the final render blended over the goal image.
 * ``side_by_side`` / ``path_strip``: final render beside the goal; a strip of
   poses along the path.
+* ``write_comparison_images``: final.png, overlay.png and strip.png rendered
+  at about ``display`` pixels (an integer multiple of the goal's size) and
+  cropped to a square around the robot along its path and in the goal
+  (``crop_box``), so that a small planning image still gives a legible picture.
 """
 
 from __future__ import annotations
@@ -122,17 +126,56 @@ def path_strip(robot, scene, path: np.ndarray, camera, n: int = 6) -> np.ndarray
     return side_by_side(*frames)
 
 
-def write_comparison_images(out_dir: str, robot, scene, path: np.ndarray, camera, goal_rgb: np.ndarray) -> dict:
-    """final.png (render beside goal), overlay.png, strip.png into ``out_dir``."""
-    final_q = np.asarray(path)[-1]
-    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
-        final = r.render(final_q, camera, depth=False).rgb
+def upscale(image: np.ndarray, factor: int) -> np.ndarray:
+    """``image`` [H, W, ...] with every pixel repeated ``factor`` x ``factor`` times (exact, no blur)."""
+    return np.repeat(np.repeat(np.asarray(image), factor, axis=0), factor, axis=1)
+
+
+def crop_box(masks: np.ndarray, margin: float = 0.15, min_side: int = 16) -> tuple[int, int, int, int]:
+    """The square (x0, y0, x1, y1) around every True pixel of ``masks`` [n, H, W], grown by ``margin``
+    of its side on each side and kept inside the image (the whole image if nothing is set)."""
+    masks = np.asarray(masks, bool)
+    H, W = masks.shape[-2:]
+    any_ = masks.reshape(-1, H, W).any(axis=0)
+    if not any_.any():
+        return 0, 0, W, H
+    rows, cols = np.flatnonzero(any_.any(axis=1)), np.flatnonzero(any_.any(axis=0))
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    side = max(y1 - y0, x1 - x0)
+    side = min(max(int(np.ceil(side * (1 + 2 * margin))), min_side), H, W)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    left = int(np.clip(round(cx - side / 2), 0, W - side))
+    top = int(np.clip(round(cy - side / 2), 0, H - side))
+    return left, top, left + side, top + side
+
+
+def write_comparison_images(out_dir: str, robot, scene, path: np.ndarray, camera, goal_rgb: np.ndarray, *,
+                            display: int = 480, strip_poses: int = 6) -> dict:
+    """final.png (final pose, robot only, beside the goal), overlay.png (their blend) and strip.png
+    (``strip_poses`` poses along the path, obstacles drawn) into ``out_dir``.
+
+    All three are rendered at ``factor`` times the goal's size, the smallest
+    whole factor reaching ``display`` pixels (the goal image is upscaled by
+    pixel repetition), and cropped to one square, ``crop_box`` of the robot's
+    MuJoCo silhouette along the path and the goal image's foreground.
+    """
+    path = np.asarray(path)
+    factor = max(1, int(np.ceil(display / max(camera.width, camera.height))))
+    big = camera.resized(camera.width * factor, camera.height * factor)
+    goal_big = upscale(np.asarray(goal_rgb, np.float32), factor)
+    poses = resample_path(path, strip_poses)
+    with MujocoRenderer(robot, scene, width=big.width, height=big.height) as r:
+        final = r.render(path[-1], big, depth=False)
+        strip = r.render_batch(poses, big, RenderOptions(show_obstacles=True), depth=False)
+    goal_fg = np.any(np.abs(goal_big - 1.0) > 0.02, axis=-1)  # the goal's background is white
+    x0, y0, x1, y1 = crop_box(np.concatenate([strip.mask, final.mask[None], goal_fg[None]]))
+    crop = lambda img: np.asarray(img)[y0:y1, x0:x1]  # noqa: E731
     files = {
         "final": os.path.join(out_dir, "final.png"),
         "overlay": os.path.join(out_dir, "overlay.png"),
         "strip": os.path.join(out_dir, "strip.png"),
     }
-    write_image(files["final"], side_by_side(final, goal_rgb))
-    write_image(files["overlay"], overlay(final, goal_rgb))
-    write_image(files["strip"], path_strip(robot, scene, path, camera))
+    write_image(files["final"], side_by_side(crop(final.rgb), crop(goal_big)))
+    write_image(files["overlay"], crop(overlay(final.rgb, goal_big)))
+    write_image(files["strip"], side_by_side(*[crop(f) for f in strip.rgb]))
     return files

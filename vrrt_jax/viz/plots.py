@@ -90,37 +90,74 @@ def _save(fig, path: str) -> str:
 
 def plot_tree(t: TreeArrays, path_q: np.ndarray, out: str, *, frontier_size: int = 200, goal_q: np.ndarray | None = None,
               title: str = "") -> str:
-    """Three PCA panels of the tree (frontier, inertial steps, loss) with the path."""
+    """Three PCA panels of the tree (frontier, inertial steps, loss) with the path.
+
+    The frontier (the lowest-loss nodes) sits in a small region near the goal,
+    so panel (a) draws it last, larger and outlined, and a zoomed inset shows
+    that region; the colour bars sit under their panels so their labels never
+    meet the next panel's axis label.
+    """
     mean, axes, ratio = pca_2d(t.q)
     xy = (t.q - mean) @ axes.T
     pxy = (path_q - mean) @ axes.T
     steps = inertial_steps(t)
     front = frontier_mask(t, frontier_size)
-    fig, panels = plt.subplots(1, 3, figsize=(16, 5))
+    goal_xy = None if goal_q is None else (np.asarray(goal_q) - mean) @ axes.T
+    fig, panels = plt.subplots(1, 3, figsize=(16, 5.8), layout="constrained")
     edges_from = xy[np.clip(t.parent, 0, None)]
+    segments = np.stack([edges_from[1:], xy[1:]], axis=1)
+
+    def draw_edges(ax):
+        from matplotlib.collections import LineCollection
+
+        ax.add_collection(LineCollection(segments, colors="0.85", linewidths=0.4, zorder=0))
+
+    def draw_marks(ax, path_z=3):
+        ax.plot(pxy[:, 0], pxy[:, 1], "-", color="tab:cyan", lw=2.0, label="path", zorder=path_z)
+        ax.scatter(xy[0, 0], xy[0, 1], marker="s", s=50, c="black", label="start", zorder=6)
+        if goal_xy is not None:
+            ax.scatter(goal_xy[0], goal_xy[1], marker="*", s=160, c="gold", edgecolors="black", label="true goal",
+                       zorder=7)
+
     for ax in panels:
-        for i in range(1, len(xy)):
-            ax.plot([edges_from[i, 0], xy[i, 0]], [edges_from[i, 1], xy[i, 1]], color="0.85", lw=0.4, zorder=0)
-    panels[0].scatter(xy[~front, 0], xy[~front, 1], s=4, c="0.6", label="tree")
-    panels[0].scatter(xy[front, 0], xy[front, 1], s=6, c="tab:orange", label=f"frontier (top {frontier_size})")
-    panels[0].set_title("(a) frontier membership")
-    sc = panels[1].scatter(xy[:, 0], xy[:, 1], s=5, c=steps, cmap="viridis")
-    fig.colorbar(sc, ax=panels[1], label="inertial step count i")
+        draw_edges(ax)
+    a = panels[0]
+    a.scatter(xy[~front, 0], xy[~front, 1], s=4, c="0.6", label="tree", zorder=1)
+    draw_marks(a, path_z=2)
+    a.scatter(xy[front, 0], xy[front, 1], s=16, c="tab:orange", edgecolors="black", linewidths=0.3,
+              label=f"frontier (top {frontier_size})", zorder=5)
+    a.set_title("(a) frontier membership")
+    if front.any():  # zoom on the frontier
+        fx, fy = xy[front, 0], xy[front, 1]
+        pad = 0.15 * max(np.ptp(fx), np.ptp(fy), 1e-6)
+        ins = a.inset_axes([0.58, 0.02, 0.4, 0.4])
+        draw_edges(ins)
+        ins.scatter(xy[~front, 0], xy[~front, 1], s=4, c="0.6", zorder=1)
+        ins.scatter(fx, fy, s=14, c="tab:orange", edgecolors="black", linewidths=0.3, zorder=5)
+        ins.plot(pxy[:, 0], pxy[:, 1], "-", color="tab:cyan", lw=1.5, zorder=2)
+        if goal_xy is not None:
+            ins.scatter(goal_xy[0], goal_xy[1], marker="*", s=120, c="gold", edgecolors="black", zorder=7)
+        ins.set_xlim(fx.min() - pad, fx.max() + pad)
+        ins.set_ylim(fy.min() - pad, fy.max() + pad)
+        ins.set_xticks([])
+        ins.set_yticks([])
+        ins.set_title("frontier, zoomed", fontsize=7)
+        a.indicate_inset_zoom(ins, edgecolor="0.4")
+    sc = panels[1].scatter(xy[:, 0], xy[:, 1], s=5, c=steps, cmap="viridis", zorder=1)
+    fig.colorbar(sc, ax=panels[1], location="bottom", shrink=0.8, label="inertial step count i")
     panels[1].set_title("(b) inertial gradient steps")
     finite = np.isfinite(t.loss)
-    sc = panels[2].scatter(xy[finite, 0], xy[finite, 1], s=5, c=t.loss[finite], cmap="magma_r")
-    fig.colorbar(sc, ax=panels[2], label="visual loss")
+    sc = panels[2].scatter(xy[finite, 0], xy[finite, 1], s=5, c=t.loss[finite], cmap="magma_r", zorder=1)
+    fig.colorbar(sc, ax=panels[2], location="bottom", shrink=0.8, label="visual loss")
     panels[2].set_title("(c) visual loss")
+    for ax in panels[1:]:
+        draw_marks(ax)
     for ax in panels:
-        ax.plot(pxy[:, 0], pxy[:, 1], "-", color="tab:cyan", lw=2.0, label="path")
-        ax.scatter(xy[0, 0], xy[0, 1], marker="s", s=50, c="black", label="start", zorder=5)
-        if goal_q is not None:
-            g = (np.asarray(goal_q) - mean) @ axes.T
-            ax.scatter(g[0], g[1], marker="*", s=160, c="gold", edgecolors="black", label="true goal", zorder=6)
         ax.set_xlabel(f"PC1 ({100 * ratio[0]:.0f} %)")
         ax.set_ylabel(f"PC2 ({100 * ratio[1]:.0f} %)")
         ax.set_aspect("equal", adjustable="datalim")
-    panels[0].legend(loc="best", fontsize=8)
+        ax.autoscale_view()
+    a.legend(loc="upper left", fontsize=8)
     if title:
         fig.suptitle(title)
     return _save(fig, out)
