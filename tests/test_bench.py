@@ -364,21 +364,35 @@ def test_records_of_two_stage_and_recovered_goal_methods():
     path = np.stack([np.zeros(6), q_goal + 0.01, q_goal + 0.01])  # 2 valid points + padding
     out = Out(final_q=q_goal + 0.01, path=path, path_points=np.asarray(2), path_length=np.asarray(0.8),
               final_loss=np.asarray(1e-4), iterations=np.asarray(30), stop_reason=np.asarray(3), n_nodes=np.asarray(50),
-              goal_reached=np.asarray(True), stage_q=q_goal + 0.2)
+              goal_reached=np.asarray(True), stage_q=q_goal + 0.2, trace_q=np.zeros((1, 6)), trace_loss=np.zeros(1),
+              trace_points=np.asarray(0), refinement=None)
     m = M.METHODS["dr_robot_rrt_star"]
     spec = RunSpec(dataset=".", out="r.jsonl", methods=(m,), mujoco_check=False)
-    r = _record(ctx, spec, Job(t, m, 0), out, True, 31.0, None, 2.0, 8.0, 4, 0.0, {"device": "cpu"})
+    mse = 10 ** -3.1  # PSNR 31 dB
+
+    def record(job, free, goal_mse=2 * mse):
+        return _record(ctx, spec, job, out, free, mse, goal_mse, None, 2.0, 8.0, 4, 0.0, 0.05, {"device": "cpu"})
+
+    r = record(Job(t, m, 0), True)
+    assert r["psnr"] == pytest.approx(31.0) and r["failure"] is None and "anytime" not in r
     assert r["success"] and r["mean_joint_error"] == pytest.approx(0.01) and r["stop_reason"] == "goal_reached"
     assert r["goal_reached"] and r["explicit_goal"] == pytest.approx(list(q_goal + 0.2))
     assert r["stage1_mean_joint_error"] == pytest.approx(0.2) and r["path_points"] == 2
     assert r["seconds"] == 2.0 and r["batch_seconds"] == 8.0 and r["batch_problems"] == 4 and "path_free_mujoco" not in r
     m2 = M.METHODS["rrt_star_to_vrrt"]
-    r2 = _record(ctx, spec, Job(t, m2, 0, np.asarray(q_goal + 0.3, np.float32)), out, False, 31.0, None, 2.0, 8.0, 4, 0.0, {})
+    r2 = record(Job(t, m2, 0, np.asarray(q_goal + 0.3, np.float32)), False)
     assert not r2["success"] and r2["source"] == "vrrt" and r2["explicit_goal"] == pytest.approx(list(q_goal + 0.3))
+    assert r2["failure"] == "collision"
     # pose tasks succeed on the joint error alone (Tab. 2)
     tp = dataclasses.replace(t, kind="pose", scene=None)
-    r3 = _record(ctx, spec, Job(tp, M.METHODS["vrrt"], 0), out, False, 31.0, None, 2.0, 8.0, 4, 0.0, {})
-    assert r3["success"] and not r3["path_free"]
+    r3 = record(Job(tp, M.METHODS["vrrt"], 0), False)
+    assert r3["success"] and not r3["path_free"] and r3["failure"] is None
+    # A free path that ends too far off: the model's fault when the true goal scores worse, else the search's.
+    far = out._replace(final_q=q_goal + 0.1)
+    for goal_mse, failure in ((2 * mse, "model"), (0.5 * mse, "search")):
+        r4 = _record(ctx, spec, Job(t, M.METHODS["dr_robot"], 0), far, True, mse, goal_mse, None, 2.0, 8.0, 4, 0.0,
+                     0.05, {})
+        assert not r4["success"] and r4["failure"] == failure
 
 
 def test_resize_image_keeps_content():

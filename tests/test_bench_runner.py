@@ -113,6 +113,32 @@ def test_run_resume_and_records(dataset, tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_polish_row_shares_the_search_and_records_the_refinement(dataset, tmp_path, capsys):
+    """Our extension (vRRT + polish at 2x) is its own method: the same tree as vRRT, then the polish."""
+    root, tasks = dataset
+    out = tmp_path / "polish.jsonl"
+    assert bench_run(root, out, "--methods", "vrrt,vrrt_polish2x", "--no-mujoco-check", "--set",
+                     "stop_tolerance=-1") == 0
+    capsys.readouterr()
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    by = {(r["task_id"], r["method"]): r for r in records}
+    for t in tasks:
+        plain, polished = by[(t.task_id, "vrrt")], by[(t.task_id, "vrrt_polish2x")]
+        assert "refinement" not in plain and polished["refinement"]["factor"] == 2
+        assert polished["n_nodes"] == plain["n_nodes"] and polished["iterations"] == plain["iterations"]
+        assert polished["changes"] == plain["changes"]  # the same search
+        assert polished["search_mean_joint_error"] == pytest.approx(plain["mean_joint_error"], rel=1e-6, abs=1e-9)
+        ref = polished["refinement"]
+        assert ref["loss"] <= ref["loss_before"] and (ref["accepted"] or ref["moved"] == 0.0)
+        if not ref["accepted"] and ref["node"] == ref["search_best_node"]:
+            assert polished["final_q"] == pytest.approx(plain["final_q"], abs=1e-6)
+        assert polished["settings_hash"] != plain["settings_hash"]
+    assert main(["bench", "report", "--results", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "vRRT + polish at 2x size (ours, not the paper's)" in report
+
+
+@pytest.mark.slow
 def test_make_dataset_tiny(tmp_path, capsys):
     from vrrt_jax.bench.dataset import load_tasks
     from vrrt_jax.robots import get_robot

@@ -602,6 +602,12 @@ def test_config_validation():
     with pytest.raises(ValueError):
         RasterConfig(chunk_size=0)
     hash(RasterConfig())
+    # A Pallas tile program that cannot fit a GPU block is refused when the config is built, naming the limit.
+    RasterConfig(compositor="pallas", tile_size=32)
+    with pytest.raises(ValueError, match="227 KiB"):
+        RasterConfig(compositor="pallas", tile_size=64)
+    with pytest.raises(ValueError, match="power-of-two"):
+        RasterConfig(compositor="pallas", tile_size=12)
 
 
 def test_active_tiles_match_full_compositing_and_count_what_they_drop():

@@ -28,10 +28,9 @@ import numpy as np
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
-from vrrt_jax.planning.refine import RefineConfig, polish_best
+from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
-from vrrt_jax.planning.shortcut import path_length
-from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, extract_path, plan
+from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, plan
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
@@ -160,9 +159,8 @@ class Planner:
             self.refine_factor = int(factor)
             self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
             self.refine = refine
-            self._refine = jax.jit(polish_best, static_argnums=0)
+            self._refine = jax.jit(refine_plan, static_argnums=(0, 2))
             self._refine_compiled = False
-            self._extract_path = jax.jit(extract_path, static_argnums=0)
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -262,8 +260,7 @@ class Planner:
                 later = [] if self._path_free_compiled else [
                     self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)]
                 if polish:
-                    later += [self._refine.lower(self.refine, fine, problem.validity, out.tree),
-                              self._extract_path.lower(self.config, params, out.tree, node, problem.validity, key)]
+                    later.append(self._refine.lower(self.config, params, self.refine, out, fine, problem.validity, key))
                 jobs += [pool.submit(low.compile) for low in later]
             for job in jobs:
                 job.result()
@@ -324,41 +321,27 @@ class Planner:
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
                       params: PlannerParams | None = None) -> tuple[dict, PlanResult, float]:
-        """Re-score the tree's best nodes on the full-size goal ``fine`` (a ``VisualGoal``) and polish the winner.
+        """Polish ``result`` on the full-size goal ``fine`` (a ``VisualGoal``): ``refine.refine_plan``.
 
-        If another node than the search's best wins, the path is extracted
-        and shortcut to it again. Returns the refinement's report, the result
-        with the polished pose appended to its path (if accepted), and
-        compile seconds.
+        Returns the refinement's report, the refined result and compile seconds.
         """
+        params = self.params if params is None else params
+        key = jax.random.fold_in(jax.random.key(seed), 2)
         compile_s = 0.0
-        if not self._refine_compiled:  # (``plan`` compiles these with the plan's program)
+        if not self._refine_compiled:  # (``plan`` compiles it with the plan's program)
             t0 = time.perf_counter()
-            self._refine.lower(self.refine, fine, problem.validity, result.tree).compile()
+            self._refine.lower(self.config, params, self.refine, result, fine, problem.validity, key).compile()
             compile_s = time.perf_counter() - t0
             self._refine_compiled = True
         t0 = time.perf_counter()
-        node, searched_loss, ref = jax.block_until_ready(self._refine(self.refine, fine, problem.validity, result.tree))
-        searched_best = int(result.best_node)
-        if int(node) != searched_best:
-            params = self.params if params is None else params
-            path, points, raw_path, raw_points = self._extract_path(
-                self.config, params, result.tree, node, problem.validity, jax.random.fold_in(jax.random.key(seed), 2))
-            result = result._replace(path=path, path_points=points, raw_path=raw_path, raw_points=raw_points,
-                                     path_length=path_length(path, points), final_q=result.tree.q[node],
-                                     final_loss=result.tree.loss[node], best_node=node)
-        n = int(result.path_points)
-        accepted = bool(ref.accepted) and n < result.path.shape[0]
-        if accepted:
-            step = float(jnp.linalg.norm(ref.q - result.final_q))
-            result = result._replace(path=result.path.at[n:].set(ref.q), path_points=result.path_points + 1,
-                                     path_length=result.path_length + step, final_q=ref.q)
+        result, ref = jax.block_until_ready(
+            self._refine(self.config, params, self.refine, result, fine, problem.validity, key))
         seconds = time.perf_counter() - t0
-        report = dict(accepted=accepted, size=self.refine_cameras[0].height, node=int(node),
-                      search_best_node=searched_best, search_best_loss=float(searched_loss),
-                      loss_before=float(ref.loss_before),
-                      loss=float(ref.loss) if accepted else float(ref.loss_before),
-                      moved=float(ref.moved) if accepted else 0.0, seconds=seconds)
+        ref = jax.device_get(ref)
+        report = dict(accepted=bool(ref.accepted), size=self.refine_cameras[0].height, node=int(ref.node),
+                      search_best_node=int(ref.search_best_node), search_best_loss=float(ref.search_best_loss),
+                      loss_before=float(ref.loss_before), loss=float(ref.loss), moved=float(ref.moved),
+                      seconds=seconds)
         return report, result, compile_s
 
     def output(self, result: PlanResult, problem: Problem, seconds: float, compile_s: float, true_goal=None,

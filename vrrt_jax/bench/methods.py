@@ -36,6 +36,11 @@ The ablations of the paper (all on top of ``vrrt``):
   hint is q_goal + N(0, sigma^2 I) drawn per task from the task id and seed,
   and a share ``hint_ratio = 0.1`` of the exploiting slots steers a frontier
   node toward it (the paper gives no ratio; 0.1 is RRT's usual goal bias).
+
+Our extension, reported as its own row and never mixed with the paper's
+method: ``vrrt_polish2x``, vRRT searching at the run's image size and then
+polishing on the goal at twice that size (``planning.refine.refine_plan``, as
+``vrrt demo`` does on the CPU).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ import json
 from typing import Any, Mapping
 
 from vrrt_jax.planning.baselines import DescentParams, rrt_star_params
+from vrrt_jax.planning.refine import RefineConfig
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 
 KINDS = ("vrrt", "dr_robot", "prof_robot", "dr_robot_rrt_star", "rrt_star", "rrt_star_to")
@@ -79,6 +85,9 @@ class Method:
       ``PlannerParams`` (``rrt_star_params``).
     hint_noise: std (rad) of the noisy goal hint, or None for no hint.
     source: for ``rrt_star_to``, the method whose recovered goals are used.
+    refine_factor: vRRT only: polish the result on the goal at this multiple
+      of the run's image size (``refine_plan``); None: no polish.
+    refine: overrides of ``RefineConfig`` for the polish.
     label: how reports name it.
     """
 
@@ -90,6 +99,8 @@ class Method:
     rrt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     hint_noise: float | None = None
     source: str | None = None
+    refine_factor: int | None = None
+    refine: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     label: str = ""
 
     def __post_init__(self):
@@ -102,6 +113,11 @@ class Method:
                 raise ValueError(f"method {self.name!r}: unknown {field} field(s) {bad}")
         if (self.kind == "rrt_star_to") != (self.source is not None):
             raise ValueError(f"method {self.name!r}: 'source' is required by kind rrt_star_to and only by it")
+        if self.refine_factor is not None and (self.kind != "vrrt" or int(self.refine_factor) < 2):
+            raise ValueError(f"method {self.name!r}: refine_factor needs kind vrrt and a factor of at least 2")
+        if self.refine and self.refine_factor is None:
+            raise ValueError(f"method {self.name!r}: refine settings without a refine_factor")
+        RefineConfig(**self.refine)  # raises on unknown or bad fields
 
     # ------------------------------------------------------------ resolved
     def planner_config(self) -> PlannerConfig:
@@ -116,6 +132,9 @@ class Method:
 
     def rrt_params(self) -> PlannerParams:
         return rrt_star_params(**{**BASE_RRT, **self.rrt})
+
+    def refine_config(self) -> RefineConfig | None:
+        return None if self.refine_factor is None else RefineConfig(**self.refine)
 
     def settings(self) -> dict:
         """Every resolved setting (JSON-able), as recorded with each result."""
@@ -135,6 +154,8 @@ class Method:
             out["hint_noise"] = self.hint_noise
         if self.source is not None:
             out["source"] = self.source
+        if self.refine_factor is not None:
+            out["refine"] = {"factor": int(self.refine_factor), **dataclasses.asdict(self.refine_config())}
         return out
 
     def settings_hash(self) -> str:
@@ -198,6 +219,7 @@ def _registry() -> dict[str, Method]:
         Method("rrt_star", "rrt_star", label="RRT* to the true goal"),
         Method("rrt_star_to_vrrt", "rrt_star_to", source="vrrt", label="RRT* w/ vRRT goal"),
         Method("rrt_star_to_dr_robot", "rrt_star_to", source="dr_robot", label="RRT* w/ Dr.Robot goal"),
+        Method("vrrt_polish2x", "vrrt", refine_factor=2, label="vRRT + polish at 2x size (ours, not the paper's)"),
     ]
     for r in (0.1, 0.5, 0.7, 0.9):  # r = 0.3 is vrrt
         methods.append(Method(f"vrrt_r{r:g}", "vrrt", params={"explore_ratio": r}, label=f"r = {r:g}"))
@@ -256,9 +278,12 @@ def _names(rows) -> tuple[str, ...]:
 
 
 # Method groups for ``--methods`` (what to run for each table).
+EXTENSION_METHODS = ("vrrt_polish2x",)  # our rows, reported beside the paper's method, never as it
+
 GROUPS = {
     "table1": TABLE1_METHODS,
     "table2": TABLE2_METHODS,
+    "ours": EXTENSION_METHODS,
     "r": _names(R_ROWS),
     "eta": _names(ETA_ROWS),
     "s1": _names(S1_ROWS),

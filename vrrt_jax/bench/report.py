@@ -185,7 +185,8 @@ def table1(records: Sequence[dict]) -> str:
     lines += _header(["Robot", "Method", "Metric"])
     any_rows = False
     for robot in _robots(s) or []:
-        for method in M.TABLE1_METHODS + ("rrt_star",):  # + RRT* to the true goal, a reference, if run
+        # + RRT* to the true goal (a reference) and our extensions, each its own row, if run
+        for method in M.TABLE1_METHODS + ("rrt_star",) + M.EXTENSION_METHODS:
             if method not in s[robot]:
                 continue
             any_rows = True
@@ -283,7 +284,8 @@ def table_s3(records: Sequence[dict]) -> str:
 def anytime_table(records: Sequence[dict]) -> str:
     """SR (%) and mean seconds after each iteration budget, per robot, method and bin."""
     lines = []
-    for kind, methods_, ptable in (("motion", M.TABLE1_METHODS, paper.TABLE1), ("pose", M.TABLE2_METHODS, paper.TABLE2)):
+    for kind, methods_, ptable in (("motion", M.TABLE1_METHODS + M.EXTENSION_METHODS, paper.TABLE1),
+                                   ("pose", M.TABLE2_METHODS + M.EXTENSION_METHODS, paper.TABLE2)):
         grouped = metrics.group(records, kind)
         for robot in [r for r in ROBOT_ORDER if r in grouped] + sorted(set(grouped) - set(ROBOT_ORDER)):
             for method in [m for m in methods_ if m in grouped[robot]]:
@@ -396,7 +398,8 @@ def write_plots(records: Sequence[dict], out_dir: str, *, ablation_robot: str = 
     from vrrt_jax.viz.plots import plot_success_by_bin
 
     files = []
-    for kind, methods_, tag in (("motion", M.TABLE1_METHODS, "motion"), ("pose", M.TABLE2_METHODS, "pose")):
+    for kind, methods_, tag in (("motion", M.TABLE1_METHODS + M.EXTENSION_METHODS, "motion"),
+                                ("pose", M.TABLE2_METHODS + M.EXTENSION_METHODS, "pose")):
         s = metrics.summarize(records, kind)
         for robot in _robots(s):
             data = {_label(m): {b: c["sr"] for b, c in s[robot][m].items()} for m in methods_ if m in s[robot]}

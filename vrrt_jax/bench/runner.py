@@ -348,6 +348,7 @@ class Item(NamedTuple):
     """One problem's batched inputs (leading problem axis when batched)."""
 
     goal_rgb: Any  # [V, H, W, 3]
+    goal_fine: Any  # [V, kH, kW, 3] the goal at the polish's size (refine_factor k), else [V, 1, 1, 3] zeros
     boxes: Any  # (pos [n,3], half [n,3], quat [n,4])
     hint: Any  # [d]
     has_hint: Any  # []
@@ -371,6 +372,7 @@ class Out(NamedTuple):
     trace_q: Any  # [L, d] the method's answer after iteration t (0: the start): vRRT's best node, the descent iterate
     trace_loss: Any  # [L] its visual loss
     trace_points: Any  # [] valid rows of the trace (0 for the RRT* kinds, which have none)
+    refinement: Any  # planning.refine.Refinement of a polished vRRT method, else None
 
 
 class Shared(NamedTuple):
@@ -378,6 +380,7 @@ class Shared(NamedTuple):
 
     objective: Any  # VisualGoal template (its goal_rgb is replaced per problem)
     validity: Any  # SceneValidity template (its boxes are replaced per problem)
+    fine: Any  # {refine_factor: VisualGoal template at that multiple of the size} of the methods that polish
     q_start: Any
     lower: Any
     upper: Any
@@ -388,8 +391,11 @@ def make_solve(method: Method) -> Callable:
     from vrrt_jax.planning import baselines
     from vrrt_jax.planning.vrrt import GOAL_REACHED, Problem, plan
 
+    from vrrt_jax.planning.refine import refine_plan
+
     kind = method.kind
     config = method.planner_config()
+    refine = method.refine_config()
     max_steps = int(method.descent_params().max_iterations)
     trace_length = config.history_length + 1 if kind == "vrrt" else max_steps + 1
     if kind == "vrrt" and int(method.planner_params().max_iterations) > config.history_length:
@@ -412,23 +418,27 @@ def make_solve(method: Method) -> Callable:
             nodes = jnp.concatenate([jnp.zeros((1,), jnp.int32), r.history.best_node])
             losses = jnp.concatenate([r.tree.loss[:1], r.history.best_loss])
             trace = (r.tree.q[nodes], losses, jnp.minimum(r.iterations + 1, trace_length))
+            ref = None
+            if refine is not None:  # our extension: the polish on the larger goal image
+                fine = dataclasses.replace(shared.fine[method.refine_factor], goal_rgb=item.goal_fine)
+                r, ref = refine_plan(config, params["vrrt"], refine, r, fine, validity, jax.random.fold_in(key, 2))
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.tree.count, false, zeros, *trace)
+                       r.tree.count, false, zeros, *trace, ref)
         if kind in ("dr_robot", "prof_robot"):
             fn = baselines.dr_robot if kind == "dr_robot" else baselines.prof_robot
             extra = {} if kind == "dr_robot" else {"key": key}
             r = fn(problem, params["descent"], max_steps, **extra)
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.path_points, false, zeros, r.iterates, r.losses, r.iterations + 1)
+                       r.path_points, false, zeros, r.iterates, r.losses, r.iterations + 1, None)
         if kind == "dr_robot_rrt_star":
             est = baselines.dr_robot(problem, params["descent"], max_steps)
             r = baselines.rrt_star(config, problem, est.final_q, key, params["rrt"])
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, est.iterations + r.iterations,
-                       r.stop_reason, r.tree.count, r.stop_reason == GOAL_REACHED, est.final_q, *no_trace)
+                       r.stop_reason, r.tree.count, r.stop_reason == GOAL_REACHED, est.final_q, *no_trace, None)
         if kind in ("rrt_star", "rrt_star_to"):
             r = baselines.rrt_star(config, problem, item.target, key, params["rrt"])
             return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
-                       r.tree.count, r.stop_reason == GOAL_REACHED, zeros, *no_trace)
+                       r.tree.count, r.stop_reason == GOAL_REACHED, zeros, *no_trace, None)
         raise ValueError(f"unknown method kind {kind!r}")
 
     return solve
@@ -455,7 +465,7 @@ def compile_key(method: Method) -> tuple:
     kind = method.kind
     config = method.planner_config() if "config" in method.groups() else None
     steps = int(method.descent_params().max_iterations) if kind in ("dr_robot", "prof_robot", "dr_robot_rrt_star") else None
-    return (kind, config, steps)
+    return (kind, config, steps, method.refine_factor, method.refine_config())
 
 
 # ---------------------------------------------------------------- devices
@@ -585,7 +595,11 @@ class RobotContext:
         objective = visual_goal(gaussians, make_kinematics(robot), self.camera, np.ones((size, size, 3), np.float32),
                                 raster=planning_raster(size, **raster))
         validity = scene_validity(self.checker, None, robot)
-        self.shared = Shared(objective, validity, jnp.asarray(robot.q_start, jnp.float32),
+        # Polishing methods' goals at a multiple of the size (``Method.refine_factor``; the benchmark's: 2).
+        fine = {k: visual_goal(gaussians, make_kinematics(robot), robot.camera(k * size),
+                               np.ones((k * size, k * size, 3), np.float32), raster=planning_raster(k * size, **raster))
+                for k in (2,)}
+        self.shared = Shared(objective, validity, fine, jnp.asarray(robot.q_start, jnp.float32),
                              jnp.asarray(robot.lower, jnp.float32), jnp.asarray(robot.upper, jnp.float32))
         self.shared_on_devices = executor.replicate(self.shared)
         self._scenes: dict[str | None, Any] = {}
@@ -614,13 +628,24 @@ class RobotContext:
         s = Scene(self.robot.name) if scene is None else scene
         return tuple(np.asarray(a, np.float32) for a in s.arrays(self.checker.n_slots))
 
-    def goal_image(self, dataset: str, task: Task) -> np.ndarray:
+    def goal_image(self, dataset: str, task: Task, factor: int = 1) -> np.ndarray:
+        """The task's goal image at ``factor`` times the run's size."""
         from vrrt_jax.io import read_image
 
+        size = factor * self.size
         img = read_image(os.path.join(dataset, self.robot.name, task.image), name=f"goal image of {task.task_id}")
-        if img.shape[:2] != (self.size, self.size):
-            img = resize_image(img, self.size)
+        if img.shape[:2] != (size, size):
+            img = resize_image(img, size)
         return img
+
+    def goal_images(self, dataset: str, task: Task, refine_factor: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """(search goal [H, W, 3], polish goal [kH, kW, 3] or [1, 1, 3] zeros), each resized from the dataset's
+        image: a polishing method searches on the same image as the method without the polish, so the two
+        grow the same tree and differ by the polish alone."""
+        search = self.goal_image(dataset, task)
+        if refine_factor is None:
+            return search, np.zeros((1, 1, 3), np.float32)
+        return search, self.goal_image(dataset, task, refine_factor)
 
     # -------------------------------------------------- MuJoCo (host) checks
     def mujoco_path_collides(self, scene_key, scene, path: np.ndarray) -> bool:
@@ -728,8 +753,10 @@ def _items(ctx: RobotContext, spec: RunSpec, jobs: Sequence[Job]) -> Item:
     for j in jobs:
         scene = ctx.scene(spec.dataset, j.task.scene)
         hint = np.zeros(d, np.float32) if j.method.hint_noise is None else hint_for(j.task, j.seed, j.method.hint_noise)
+        goal, goal_fine = ctx.goal_images(spec.dataset, j.task, j.method.refine_factor)
         rows.append(Item(
-            goal_rgb=ctx.goal_image(spec.dataset, j.task)[None],
+            goal_rgb=goal[None],
+            goal_fine=goal_fine[None],
             boxes=ctx.boxes(scene),
             hint=np.asarray(hint, np.float32),
             has_hint=np.asarray(j.method.hint_noise is not None),
@@ -789,6 +816,15 @@ def _record(ctx: RobotContext, spec: RunSpec, job: Job, out: Out, path_free: boo
     if points:
         rec["anytime"] = anytime.anytime_entries(out.trace_q, out.trace_loss, points, int(out.iterations), t.q_goal,
                                                  seconds_per_iteration)
+    if out.refinement is not None:
+        ref = out.refinement
+        rec["refinement"] = {"factor": int(m.refine_factor), "accepted": bool(ref.accepted), "node": int(ref.node),
+                             "search_best_node": int(ref.search_best_node),
+                             "search_best_loss": float(ref.search_best_loss), "loss_before": float(ref.loss_before),
+                             "loss": float(ref.loss), "moved": float(ref.moved)}
+        # The anytime record is the search's; the polish changes only the final answer.
+        rec["search_mean_joint_error"] = mean_joint_error(np.asarray(out.trace_q)[min(int(out.iterations), points - 1)],
+                                                          t.q_goal)
     if m.kind == "vrrt":
         rec["changes"] = anytime.change_points(out.trace_q, out.trace_loss, points, t.q_goal)
     elif points and float(m.descent_params().stop_tolerance) < 0:  # stop rule off: keep every iterate for replays

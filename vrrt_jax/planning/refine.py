@@ -19,6 +19,10 @@ accepted only if it lowers the full-size loss and the straight segment from
 the best node to it is collision-free, so the path stays valid: the refined
 configuration becomes the path's last point.
 
+``refine_plan`` does all of it to a ``PlanResult``, pure and jit-able: the
+path is extracted and shortcut again when another node than the search's
+best wins, and an accepted polish is appended to it.
+
 This is an extension of the paper's method (it plans at the goal's 480²) and
 is off unless asked for (``Planner(refine_size=...)``).
 """
@@ -34,7 +38,9 @@ import jax.numpy as jnp
 import optax
 
 from vrrt_jax.planning.rrt_star import segment_free
+from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.tree import Tree
+from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams, PlanResult, extract_path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +74,7 @@ class RefineConfig:
         return int(math.ceil(1.5 * self.steps * self.learning_rate / self.edge_resolution)) + 2
 
 
-class Refinement(NamedTuple):
+class Polish(NamedTuple):
     """q: [d] the refined pose (the input if not accepted); loss_before, loss: [] full-size
     losses at the input and at ``q``; accepted: [] bool; moved: [] max per-joint change (rad)."""
 
@@ -79,7 +85,26 @@ class Refinement(NamedTuple):
     moved: jax.Array
 
 
-def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Refinement:
+class Refinement(NamedTuple):
+    """What ``refine_plan`` did (all [] arrays).
+
+    node: the tree node polished; search_best_node: the search's best node;
+    search_best_loss: its loss on the full-size goal; loss_before: the
+    polished node's full-size loss; loss: the final pose's (``loss_before``
+    if not accepted); accepted: the polished pose was appended to the path;
+    moved: its largest per-joint change (rad; 0 if not accepted).
+    """
+
+    node: jax.Array
+    search_best_node: jax.Array
+    search_best_loss: jax.Array
+    loss_before: jax.Array
+    loss: jax.Array
+    accepted: jax.Array
+    moved: jax.Array
+
+
+def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Polish:
     """Polish ``q0`` [d] on ``objective`` (a ``VisualGoal``) inside ``validity``'s limits.
 
     Pure and jit-able with ``config`` static.
@@ -106,11 +131,11 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Ref
     free = segment_free(validity.node_free, q0, best_q, config.n_edge_points, config.edge_resolution)
     accepted = finite & (best_loss < loss0) & free
     q_out = jnp.where(accepted, best_q, q0)
-    return Refinement(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
-                      moved=jnp.max(jnp.abs(q_out - q0)))
+    return Polish(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
+                  moved=jnp.max(jnp.abs(q_out - q0)))
 
 
-def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, jax.Array, Refinement]:
+def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, jax.Array, Polish]:
     """Re-score ``tree``'s lowest-loss nodes on ``objective`` and polish the best of them.
 
     Returns (node [] int32, the search's best node's loss on ``objective``
@@ -125,3 +150,34 @@ def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[
     fine = jnp.where(jnp.isfinite(neg_loss) & jnp.isfinite(fine), fine, jnp.inf)
     node = idx[jnp.argmin(fine)].astype(jnp.int32)  # idx[0], the search's best, if none is finite
     return node, fine[0], refine_goal(config, objective, validity, tree.q[node])
+
+
+def refine_plan(config: PlannerConfig, params: PlannerParams, refine: RefineConfig, result: PlanResult, objective,
+                validity, key: jax.Array) -> tuple[PlanResult, Refinement]:
+    """Polish ``result`` (of ``plan`` with ``config``, ``params``) on the full-size ``objective``.
+
+    ``polish_best`` picks and polishes a node; if it is not the search's best,
+    the path to it is extracted and shortcut again (``extract_path`` with
+    ``key``); an accepted polish becomes the path's last point. The result's
+    ``final_q`` is the final pose, ``final_loss`` and ``best_node`` the chosen
+    node's (search-size loss). Pure; jit with ``config`` and ``refine`` static.
+    """
+    node, searched_loss, polish = polish_best(refine, objective, validity, result.tree)
+    def again():
+        path, points, raw_path, raw_points = extract_path(config, params, result.tree, node, validity, key)
+        return path, points, raw_path, raw_points, path_length(path, points)
+
+    keep = (result.path, result.path_points, result.raw_path, result.raw_points, result.path_length)
+    path, points, raw_path, raw_points, length = jax.lax.cond(node != result.best_node, again, lambda: keep)
+    node_q = result.tree.q[node]
+    accepted = polish.accepted & (points < path.shape[0])
+    tail = jnp.arange(path.shape[0]) >= points
+    path = jnp.where(accepted & tail[:, None], polish.q, path)
+    length = jnp.where(accepted, length + jnp.linalg.norm(polish.q - node_q), length)
+    refined = result._replace(path=path, path_points=points + accepted.astype(points.dtype), raw_path=raw_path,
+                              raw_points=raw_points, path_length=length, final_q=jnp.where(accepted, polish.q, node_q),
+                              final_loss=result.tree.loss[node], best_node=node)
+    report = Refinement(node=node, search_best_node=result.best_node, search_best_loss=searched_loss,
+                        loss_before=polish.loss_before, loss=jnp.where(accepted, polish.loss, polish.loss_before),
+                        accepted=accepted, moved=jnp.where(accepted, polish.moved, 0.0))
+    return refined, report

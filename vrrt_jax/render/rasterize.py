@@ -176,6 +176,27 @@ class RasterConfig:
                 v = getattr(self, name)
                 if v & (v - 1):
                     raise ValueError(f"compositor='pallas' needs a power-of-two {name}, got {v}")
+            need = pallas_block_bytes(self)
+            if need > PALLAS_BLOCK_BYTES:
+                raise ValueError(
+                    f"compositor='pallas': a tile of {self.tile_size}x{self.tile_size} px with chunks of "
+                    f"{self.chunk_size} needs about {need // 1024} KiB of on-chip memory per program, more than "
+                    f"the {PALLAS_BLOCK_BYTES // 1024} KiB a block may have (Hopper: 227 KiB); use smaller tiles "
+                    "or chunks")
+
+
+# On-chip memory one thread block may use on the GPUs the Pallas kernels target (Hopper: 227 KiB of
+# shared memory). A Triton kernel that needs more made XLA's compiler crash instead of raising.
+PALLAS_BLOCK_BYTES = 227 * 1024
+
+
+def pallas_block_bytes(config: RasterConfig) -> int:
+    """An upper estimate of the on-chip bytes one tile program of ``pallas_composite`` holds: its
+    per-pixel vectors (pixel centres, transmittance, colour, depth, stop index, the backward's
+    cotangents and carries: 16 of ``tile_size**2`` float32) and its per-chunk cotangent vectors
+    (10 features of ``chunk_size``), double-buffered."""
+    pixels = config.tile_size * config.tile_size
+    return 2 * 4 * (16 * pixels + 10 * config.chunk_size)
 
 
 class Projected(NamedTuple):
