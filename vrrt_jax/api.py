@@ -30,7 +30,7 @@ from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
-from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, plan
+from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish, search
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
@@ -141,7 +141,9 @@ class Planner:
         self.raster = raster or planning_raster(max(self.size))
         self.kinematics = make_kinematics(robot)
         self.checker = make_checker(robot, n_slots=n_slots) if checker is None else checker
-        self._plan = jax.jit(plan, static_argnums=0)
+        # The search and the path's extraction are two programs, so that XLA compiles them side by side.
+        self._search = jax.jit(search, static_argnums=0)
+        self._finish = jax.jit(finish, static_argnums=0)
         self._compiled: set = set()  # configs compiled so far (with and without progress)
         if progress_every is None:
             progress_every = 1 if jax.default_backend() == "cpu" else 10
@@ -221,7 +223,8 @@ class Planner:
             if progress:
                 bar.started()
             t0 = time.perf_counter()
-            result = jax.block_until_ready(self._plan(config, params, problem, key))
+            found = self._search(config, params, problem, key)
+            result = jax.block_until_ready(self._finish(config, params, found, problem.validity))
             seconds = time.perf_counter() - t0
             if progress:
                 jax.effects_barrier()
@@ -243,19 +246,26 @@ class Planner:
         """
         t0 = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrrt-compile") as pool:
-            jobs, out = [], None
+            jobs = []
+            # The programs' outputs live where the problem does; a shape without that sharding would be
+            # lowered again when the call brings the real arrays.
+            where = problem.q_start.sharding
+            placed = lambda shapes: jax.tree.map(  # noqa: E731
+                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), shapes)
             if config not in self._compiled:
-                lowered = self._plan.lower(config, params, problem, key)
+                lowered = self._search.lower(config, params, problem, key)
                 jobs.append(pool.submit(lowered.compile))
-                out = lowered.out_info
+                found = placed(lowered.out_info)
+            else:
+                found = placed(jax.eval_shape(lambda p, k: search(config, params, p, k), problem, key))
+            if config not in self._compiled:
+                lowered = self._finish.lower(config, params, found, problem.validity)
+                jobs.append(pool.submit(lowered.compile))
+                out = placed(lowered.out_info)
+            else:
+                out = placed(jax.eval_shape(lambda f: finish(config, params, f, problem.validity), found))
             polish = fine is not None and not self._refine_compiled
             if polish or not self._path_free_compiled:
-                if out is None:
-                    out = jax.eval_shape(lambda p, k: plan(config, params, p, k), problem, key)
-                # The plan's outputs live where the problem does; a shape without that sharding would be
-                # lowered again when the call brings the real arrays.
-                where = problem.q_start.sharding
-                out = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), out)
                 node = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
                 later = [] if self._path_free_compiled else [
                     self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)]

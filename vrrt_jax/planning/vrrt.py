@@ -399,11 +399,28 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     return jax.tree.map(lambda g, r: jnp.where(carry.rooted, g, r), grown, rooted)
 
 
-def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> PlanResult:
-    """Grow a vRRT tree from ``problem.q_start`` and return the best path.
+class Search(NamedTuple):
+    """What ``search`` returns: the grown tree and how the loop ended.
 
-    Pure and jit-able with ``config`` static; ``jax.vmap`` over ``problem``
-    (and ``key``, and ``params`` for sweeps) plans many problems at once.
+    tree: the final ``Tree``. best_node: [] its lowest-loss node.
+    iterations: [] iterations run. stop_reason: [] index into ``STOP_REASONS``.
+    history: per-iteration ``History``. key: the loop's last PRNG key (the
+    path's shortcutting draws from it).
+    """
+
+    tree: Tree
+    best_node: jax.Array
+    iterations: jax.Array
+    stop_reason: jax.Array
+    history: History
+    key: jax.Array
+
+
+def search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> Search:
+    """Grow a vRRT tree from ``problem.q_start`` until the stop rule, the iteration limit or a full tree.
+
+    The first half of ``plan``; ``finish`` is the second. Pure and jit-able
+    with ``config`` static.
     """
     params = params.as_arrays()
     q0 = problem.q_start.astype(jnp.float32)
@@ -436,10 +453,19 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         [GOAL_REACHED, CONVERGED, MAX_ITERATIONS],
         CAPACITY,
     ).astype(jnp.int32)
-
     best_node = jnp.argmin(jnp.where(tree.valid, tree.loss, jnp.inf)).astype(jnp.int32)
-    path, points, raw_path, raw_points = extract_path(config, params, tree, best_node, problem.validity,
-                                                      jax.random.fold_in(carry.key, 1))
+    return Search(tree, best_node, carry.iteration, stop_reason, carry.history, carry.key)
+
+
+def finish(config: PlannerConfig, params: PlannerParams, found: Search, validity) -> PlanResult:
+    """The path to ``found``'s best node, shortcut inside ``validity``: the second half of ``plan``.
+
+    A program of its own in ``Planner`` (compiled beside the search's, on
+    another thread: XLA compiles one program on one core).
+    """
+    tree, best_node = found.tree, found.best_node
+    path, points, raw_path, raw_points = extract_path(config, params, tree, best_node, validity,
+                                                      jax.random.fold_in(found.key, 1))
     return PlanResult(
         path=path,
         path_points=points,
@@ -449,11 +475,20 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         final_q=tree.q[best_node],
         final_loss=tree.loss[best_node],
         best_node=best_node,
-        iterations=carry.iteration,
-        stop_reason=stop_reason,
+        iterations=found.iterations,
+        stop_reason=found.stop_reason,
         tree=tree,
-        history=carry.history,
+        history=found.history,
     )
+
+
+def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> PlanResult:
+    """Grow a vRRT tree from ``problem.q_start`` and return the best path: ``search``, then ``finish``.
+
+    Pure and jit-able with ``config`` static; ``jax.vmap`` over ``problem``
+    (and ``key``, and ``params`` for sweeps) plans many problems at once.
+    """
+    return finish(config, params, search(config, params, problem, key), problem.validity)
 
 
 def extract_path(config: PlannerConfig, params: PlannerParams, tree: Tree, node: jax.Array, validity,
