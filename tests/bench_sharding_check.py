@@ -80,6 +80,7 @@ def problems(n: int):
     quat = np.tile(np.array([1, 0, 0, 0], np.float32), (n, N_BOXES, 1))
     items = Item(
         goal_rgb=np.tile(goals[:, None, None, :, None], (1, 1, 1, 1, 3)),
+        goal_fine=np.zeros((n, 1, 1, 1, 3), np.float32),  # no polished kind here
         boxes=(centres, half, quat),
         hint=(goals + 0.1).astype(np.float32),
         has_hint=np.arange(n) % 2 == 0,
@@ -89,7 +90,7 @@ def problems(n: int):
     shared = Shared(PixelGoal(jnp.zeros((1, 1, D, 3))), BallValidity((jnp.zeros((N_BOXES, 3)), jnp.ones((N_BOXES, 3)),
                                                                        jnp.zeros((N_BOXES, 4))), jnp.asarray(lower),
                                                                       jnp.asarray(upper)),
-                    jnp.zeros(D), jnp.asarray(lower), jnp.asarray(upper))
+                    {}, jnp.zeros(D), jnp.asarray(lower), jnp.asarray(upper))
     return items, shared
 
 

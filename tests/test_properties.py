@@ -92,16 +92,22 @@ def opaque_wall(depth: float) -> Gaussians:
 @given(hidden=gaussians_in_view(depth=(1.3, 4.0)), in_front=gaussians_in_view(depth=(0.3, 0.55), n=2),
        bg=f32((3,), 0.0, 1.0))
 def test_gaussians_behind_an_opaque_wall_change_nothing(hidden, in_front, bg):
-    """Whatever lies behind an opaque wall does not change a single pixel,
-    also with Gaussians in front of the wall."""
+    """Whatever lies behind an opaque wall does not change a pixel, also with
+    Gaussians in front of the wall.
+
+    Recoloured hidden Gaussians keep every tile's list as it is, so the images
+    are bit for bit equal. Transparent ones drop out of the lists, which moves
+    tiles between the compositor's groups and so changes the order of float32
+    sums: equal to rounding then."""
     wall = concat(in_front, opaque_wall(1.0))
     bg = jnp.asarray(bg)
-    # Same number of Gaussians on both sides (one compile): the "empty" side
-    # has the hidden ones made fully transparent.
-    a = render(concat(wall, dataclasses.replace(hidden, opacities=jnp.zeros(K))), CAM, bg)
     b = render(concat(wall, hidden), CAM, bg)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # Same number of Gaussians on every side (one compile).
+    recoloured = render(concat(wall, dataclasses.replace(hidden, colors=1.0 - hidden.colors)), CAM, bg)
+    transparent = render(concat(wall, dataclasses.replace(hidden, opacities=jnp.zeros(K))), CAM, bg)
+    for x, y, z in zip(recoloured, transparent, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(z))
+        np.testing.assert_allclose(np.asarray(y), np.asarray(z), rtol=0, atol=1e-6)
 
 
 def moved_camera(t: np.ndarray):
