@@ -28,6 +28,8 @@ import numpy as np
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
+from vrrt_jax.models import load_shipped
+from vrrt_jax.planning.progress import PlanBar
 from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish, search
@@ -125,8 +127,6 @@ class Planner:
                  raster: RasterConfig | None = None, n_slots: int = 10, checker=None,
                  refine_size: int | None = None, refine: RefineConfig = RefineConfig(),
                  progress_every: int | None = None):
-        from vrrt_jax.models import load_shipped
-
         self.robot = robot
         self.gaussians = load_shipped(robot) if gaussians is None else gaussians
         fitted_for = getattr(self.gaussians, "robot_name", None)
@@ -144,14 +144,14 @@ class Planner:
         # The search and the path's extraction are two programs, so that XLA compiles them side by side.
         self._search = jax.jit(search, static_argnums=0)
         self._finish = jax.jit(finish, static_argnums=0)
-        self._compiled: set = set()  # configs compiled so far (with and without progress)
+        self._path_free = jax.jit(_final_path_free)
+        # Programs compiled so far: ("plan", config) per config (with and without progress), "path_free", "refine".
+        self._compiled: set = set()
         if progress_every is None:
             progress_every = 1 if jax.default_backend() == "cpu" else 10
         if int(progress_every) < 1:
             raise ValueError(f"progress_every must be >= 1, got {progress_every}")
         self.progress_every = int(progress_every)
-        self._path_free = jax.jit(_final_path_free)
-        self._path_free_compiled = False
         self.refine_factor = None
         if refine_size is not None:
             factor = refine_size / max(self.size)
@@ -162,7 +162,6 @@ class Planner:
             self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
             self.refine = refine
             self._refine = jax.jit(refine_plan, static_argnums=(0, 2))
-            self._refine_compiled = False
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -209,14 +208,10 @@ class Planner:
         params = self.params if params is None else params
         key = jax.random.key(seed)
         config = self._config(progress)
-        bar = contextlib.nullcontext()
-        if progress:
-            from vrrt_jax.planning.progress import PlanBar
-
-            bar = PlanBar(int(np.max(np.asarray(params.max_iterations))))
+        bar = PlanBar(int(np.max(np.asarray(params.max_iterations)))) if progress else contextlib.nullcontext()
         compile_s = 0.0
         with bar:
-            if config not in self._compiled or (fine is not None and not self._refine_compiled):
+            if ("plan", config) not in self._compiled or (fine is not None and "refine" not in self._compiled):
                 if progress:
                     bar.compiling()
                 compile_s = self._compile(config, params, problem, key, fine)
@@ -240,9 +235,8 @@ class Planner:
 
         XLA compiles a program on one thread, while tracing holds the GIL:
         each program is traced here in turn and compiled on a worker thread
-        as the next one is traced. Returns the wall seconds of it all (on the
-        2-core CPU the Panda demo's plan and polish took 130 s this way, 174 s
-        one after the other).
+        as the next one is traced (see benchmarks/BENCHMARKS.md, compile
+        cost). Returns the wall seconds of it all.
         """
         t0 = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrrt-compile") as pool:
@@ -252,32 +246,28 @@ class Planner:
             where = problem.q_start.sharding
             placed = lambda shapes: jax.tree.map(  # noqa: E731
                 lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), shapes)
-            if config not in self._compiled:
+            todo = {("plan", config), "path_free"} | ({"refine"} if fine is not None else set())
+            todo -= self._compiled
+            if ("plan", config) in todo:
                 lowered = self._search.lower(config, params, problem, key)
                 jobs.append(pool.submit(lowered.compile))
                 found = placed(lowered.out_info)
-            else:
-                found = placed(jax.eval_shape(lambda p, k: search(config, params, p, k), problem, key))
-            if config not in self._compiled:
                 lowered = self._finish.lower(config, params, found, problem.validity)
                 jobs.append(pool.submit(lowered.compile))
                 out = placed(lowered.out_info)
             else:
+                found = placed(jax.eval_shape(lambda p, k: search(config, params, p, k), problem, key))
                 out = placed(jax.eval_shape(lambda f: finish(config, params, f, problem.validity), found))
-            polish = fine is not None and not self._refine_compiled
-            if polish or not self._path_free_compiled:
+            if "path_free" in todo:
                 node = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
-                later = [] if self._path_free_compiled else [
-                    self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)]
-                if polish:
-                    later.append(self._refine.lower(self.config, params, self.refine, out, fine, problem.validity, key))
-                jobs += [pool.submit(low.compile) for low in later]
+                lowered = self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)
+                jobs.append(pool.submit(lowered.compile))
+            if "refine" in todo:
+                lowered = self._refine.lower(self.config, params, self.refine, out, fine, problem.validity, key)
+                jobs.append(pool.submit(lowered.compile))
             for job in jobs:
                 job.result()
-        self._compiled.add(config)
-        self._path_free_compiled = True
-        if fine is not None:
-            self._refine_compiled = True
+        self._compiled |= todo
         return time.perf_counter() - t0
 
     def plan(self, goal_rgb, *, q_start=None, scene: Scene | None = None, seed: int = 0, background=(1.0, 1.0, 1.0),
@@ -338,11 +328,11 @@ class Planner:
         params = self.params if params is None else params
         key = jax.random.fold_in(jax.random.key(seed), 2)
         compile_s = 0.0
-        if not self._refine_compiled:  # (``plan`` compiles it with the plan's program)
+        if "refine" not in self._compiled:  # (``plan`` compiles it with the plan's program)
             t0 = time.perf_counter()
             self._refine.lower(self.config, params, self.refine, result, fine, problem.validity, key).compile()
             compile_s = time.perf_counter() - t0
-            self._refine_compiled = True
+            self._compiled.add("refine")
         t0 = time.perf_counter()
         result, ref = jax.block_until_ready(
             self._refine(self.config, params, self.refine, result, fine, problem.validity, key))
