@@ -47,7 +47,9 @@ def count(robot_name: str, size: int, raster: RasterConfig, batch: int) -> dict:
                                                                   camera, cfg)))(qs)
         counts, dropped = np.asarray(tiles.counts), np.asarray(tiles.overflow)
         # All pairs, those a static budget dropped included (the count of what binning found).
-        out[name] = {"pairs_per_image": float((counts.sum(axis=1) + dropped).mean()),
+        pairs = counts.sum(axis=1) + dropped
+        out[name] = {"pairs_per_image": float(pairs.mean()), "pairs_per_image_max": int(pairs.max()),
+                     "slots": int(tiles.feats.shape[1]),
                      "busiest_tile_kept": int(counts.max()), "dropped_max": int(dropped.max())}
     return out
 
@@ -69,6 +71,7 @@ def main(argv=None) -> int:
                                 "tile_size": raster.tile_size, **c})
                 rows.append([robot, size, f"{label}, {raster.tile_size}-px tiles", f"{sq['pairs_per_image']:.0f}",
                              f"{ex['pairs_per_image']:.0f}", f"{ex['pairs_per_image'] / sq['pairs_per_image']:.2f}",
+                             f"{ex['pairs_per_image_max']} / {ex['slots']}",
                              f"{sq['dropped_max']} / {ex['dropped_max']}"])
     meta = stamp({"robots": args.robots, "sizes": args.sizes, "batch": args.batch})
     md = ("# (tile, Gaussian) pairs per image\n\n" + markdown_stamp(meta)
@@ -77,6 +80,7 @@ def main(argv=None) -> int:
             "Exact: the opacity extent sqrt(2 ln(255 o)) sigma and only tiles the ellipse meets "
             "(`RasterConfig.exact_tiles`, the default).\n\n"
           + markdown_table(["robot", "size", "settings", "pairs, square", "pairs, exact", "exact / square",
+                            "most pairs in an image, exact / slots of the flat list (which hold the bounding rectangles' candidates)",
                             "most pairs dropped by the tile budget, square / exact"], rows))
     write_results(os.path.join(args.out, f"pairs_{device_name()}"), {**meta, "rows": records}, md)
     print(md)

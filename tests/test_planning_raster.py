@@ -33,6 +33,10 @@ def test_shipped_models_render_without_overflow(robot, size):
     # The old fixed settings (16-px tiles, 256 per tile) dropped hits at these sizes.
     old = jax.jit(lambda q: render_q(rg, kin, q, cam, jnp.ones(3), RasterConfig(active_tile_fraction=0.5)))(q)
     assert int(old.overflow) > 0
+    # The flat list's slots (``intersections_per_gaussian``) hold random poses too, not only the start.
+    qs = jnp.asarray(robot.random_q(np.random.default_rng(1), 16), jnp.float32)
+    overflow = jax.jit(jax.vmap(lambda q: render_q(rg, kin, q, cam, jnp.ones(3), cfg).overflow))(qs)
+    assert np.all(np.asarray(overflow) == 0)
 
 
 def test_settings_by_size_and_overrides(robot):

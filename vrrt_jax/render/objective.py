@@ -26,25 +26,25 @@ def planning_raster(size: int, **overrides) -> RasterConfig:
     """The planner's rasterizer settings for images whose longer side is ``size`` pixels.
 
     * Only the busiest half of the tiles is composited: an arm seen by its
-      default camera covers far fewer (the shipped Panda at 240^2: under 30 %
-      of the 16-px tiles), so the image is the same and loss + gradient were
-      4.4x faster (CPU, batch of 4 at 240^2).
+      default camera covers far fewer, so the image is the same.
     * The per-tile budget must hold the busiest tile's hits, and the smaller
-      the image, the more of the robot falls into one tile (a budget of 256
-      16-px tiles dropped 2,000-3,500 hits per 96^2 render and cost 3-6 dB).
-      Small tiles waste less: a pixel sees a few dozen of the Gaussians of its
-      tile, and at 96^2 the shipped robots' busiest 8-px tile holds about
-      1,400. So: up to 128 px, 4-px tiles (busiest 400-850 hits), a budget of
-      1,024 and 12 tile hits per Gaussian (about 3 used); up to 256 px, 8-px
-      tiles, 1,024 and 16; larger, 16-px tiles and 1,024. Over 64 poses per
-      robot (the start and 63 random ones) nothing was dropped at 96^2 or
-      192^2 (``benchmarks/bench_rasterizer.py --pairs``).
+      the image, the more of the robot falls into one tile; small tiles waste
+      less, since a pixel sees a few dozen of its tile's Gaussians. So: up to
+      128 px, 4-px tiles; up to 256 px, 8-px tiles; larger, 16-px tiles; a
+      budget of 1,024 hits per tile throughout.
+    * The flat hit list has ``intersections_per_gaussian`` slots per Gaussian
+      for the tiles of each one's bounding rectangle, before the exact test:
+      12 up to 96 px, 14 up to 128, 16 up to 256 hold the shipped robots'
+      largest need over their start and 64 random poses (8.2, 11.0 and 8.8
+      per Gaussian, Fetch) with a margin.
 
     Whatever is dropped is counted in the render's ``overflow``. ``overrides``
     replace fields (``RasterConfig``'s names).
     """
     if size <= 128:
-        base = RasterConfig(tile_size=4, max_gaussians_per_tile=1024, intersections_per_gaussian=12, tile_groups=7)
+        isects = 12 if size <= 96 else 14
+        base = RasterConfig(tile_size=4, max_gaussians_per_tile=1024, intersections_per_gaussian=isects,
+                            tile_groups=7)
     elif size <= 256:
         base = RasterConfig(tile_size=8, max_gaussians_per_tile=1024, intersections_per_gaussian=16)
     else:
