@@ -427,6 +427,12 @@ def test_path_is_free_with_padding():
     got = np.asarray(_paths(ch, paths, boxes_of(sc), 0.01, 0.0, n_valid)).tolist()
     assert got == [False, True, False, True]  # the blocked edge q0 -> q1; only away -> q0; reversed; a point
     assert np.asarray(_paths(ch, paths, boxes_of(Scene("panda")), 0.01, 0.0, n_valid)).all()
+    # A long padded path is walked 8 edges per step up to its last valid point: the blocked edge
+    # q0 -> q1 in the second step is found; stopping one point before it, the path is free.
+    long = np.concatenate([np.linspace(away, q0, 11), [q1], np.repeat(q1[None], 20, 0)])
+    longs = jnp.asarray(np.stack([long, long]), dtype=jnp.float32)
+    got = np.asarray(_paths(ch, longs, boxes_of(sc), 0.01, 0.0, jnp.asarray([12, 11]))).tolist()
+    assert got == [False, True]
 
 
 # ---------------------------------------------------------------- jit / vmap

@@ -1647,30 +1647,54 @@ def path_is_free(
     n_valid=None,
     *,
     chunk: int = 8,
+    edges_per_step: int = 8,
 ) -> jax.Array:
     """Whether a joint-space path [T, d] is free, edge by edge (``edge_is_free``).
+
+    The edges are walked ``edges_per_step`` at a time (vmapped) in a
+    ``lax.while_loop`` that ends at the last valid waypoint or the first
+    collision, so a padded path (``T`` up to a tree's capacity) costs what its
+    valid part does, in time and in memory.
 
     Args:
       path: [T, d] waypoints.
       n_valid: optional (traced) number of leading valid waypoints of a padded
-        path; the rest is ignored.
+        path; the rest is ignored. With one, that waypoint is checked.
+      edges_per_step: edges checked together per loop step (static).
     Returns:
       scalar bool.
     """
     path = jnp.asarray(path, dtype=jnp.float32)
-    T = path.shape[0]
+    T, d = path.shape
     if T == 0:
         return jnp.asarray(True)
-    n_valid = jnp.asarray(T if n_valid is None else n_valid)
+    n_valid = jnp.clip(jnp.asarray(T if n_valid is None else n_valid, jnp.int32), 0, T)
     if T == 1:
         return (n_valid < 1) | is_free(checker, path[0], boxes, clearance)
-    used = jnp.arange(T - 1) < (n_valid - 1)
-    a, b = path[:-1], path[1:]
-    b = jnp.where(used[:, None], b, a)  # unused edges: a single cheap check
-    a = jnp.where(jnp.arange(T - 1)[:, None] < n_valid, a, path[:1])
-    b = jnp.where(jnp.arange(T - 1)[:, None] < n_valid, b, path[:1])
-    edges_ok = jax.vmap(lambda a, b: edge_is_free(checker, a, b, boxes, resolution, clearance, chunk=chunk))(a, b)
-    return (n_valid < 1) | jnp.all(edges_ok)
+    k = int(edges_per_step)
+    n_edges = jnp.maximum(n_valid - 1, 1)  # one waypoint: its degenerate edge, a single check
+    steps = -(-(T - 1) // k)
+    pad = steps * k - (T - 1)
+    a = jnp.concatenate([path[:-1], jnp.broadcast_to(path[:1], (pad, d))])
+    b = jnp.concatenate([path[1:], jnp.broadcast_to(path[:1], (pad, d))])
+    b = b.at[0].set(jnp.where(n_valid >= 2, b[0], a[0]))
+    check = jax.vmap(lambda a, b: edge_is_free(checker, a, b, boxes, resolution, clearance, chunk=chunk))
+
+    def body(state):
+        i, _ = state
+        start = i * k
+        ea = jax.lax.dynamic_slice(a, (start, 0), (k, d))
+        eb = jax.lax.dynamic_slice(b, (start, 0), (k, d))
+        used = start + jnp.arange(k) < n_edges
+        eb = jnp.where(used[:, None], eb, ea)  # unused slots: a single cheap check
+        return i + 1, jnp.all(check(ea, eb) | ~used)
+
+    def cond(state):
+        i, free = state
+        return free & (i * k < n_edges)
+
+    _, free = jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.asarray(True)))
+    return (n_valid < 1) | free
 
 
 # ============================================================================
