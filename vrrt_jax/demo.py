@@ -46,23 +46,15 @@ def default_settings(size: int | None = None) -> DemoSettings:
     on_gpu = jax.default_backend() != "cpu"
     if on_gpu:
         return DemoSettings(size or 480, PlannerConfig(capacity=8192, batch_size=32), PlannerParams(max_iterations=600))
-    # On the CPU the demo runs its whole iteration budget: at 96^2 the best loss
-    # (about 1e-3) improves by less than the paper's 1e-4 stop tolerance per
-    # iteration long before the arm is at the goal, so the stop rule would end
-    # it early (Panda seed 0: stopped after 36 iterations at 0.17 rad; 150
-    # iterations reached 0.025 rad).
-    # At 96^2 the shipped models' loss minimum lies 0.03-0.12 rad (Panda),
-    # 0.03-0.06 rad (Fetch) from the true pose, at 192^2 0.02-0.03 rad
-    # (benchmarks/model_bias.py): the goal comes at 192^2 and the best node is
-    # polished there.
-    # The budget fills the tree (4096 nodes, 16 per iteration): with 150
-    # iterations, Panda seed 7 ended 0.41 rad off and Fetch seeds 3 and 4
-    # 0.23-0.25 rad off; with 256-300 iterations 0.015, 0.016 and 0.070 rad.
+    # On the CPU: search at 96^2 and polish on the goal at 192^2, where the shipped models' loss minimum
+    # lies closer to the true pose (benchmarks/model_bias.py); a tree of 4096 nodes grown 16 per
+    # iteration (full after 256 iterations), ended earlier by the default stop rule once the search
+    # stalls (BENCHMARKS.md, section 7).
     size = size or 96
     return DemoSettings(
         size,
         PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
-        PlannerParams(max_iterations=256, patience=256),
+        PlannerParams(max_iterations=256),
         refine_size=2 * size if size <= 128 else None,
     )
 
