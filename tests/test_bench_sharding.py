@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SCRIPT = os.path.join(HERE, "bench_sharding_check.py")
+SCRIPTS = os.path.join(HERE, "scripts")  # helper scripts the tests start as subprocesses
+SCRIPT = os.path.join(SCRIPTS, "bench_sharding_check.py")
 
 
 def env_with_devices(n: int) -> dict:
@@ -114,7 +115,7 @@ def test_two_processes_with_jax_distributed_match_one_device(reference, tmp_path
 def test_a_process_that_comes_late_still_joins_the_gather():
     # gloo gives up making its context after 30 s: without the barrier in front, process 0 fails
     # ("Gloo context initialization failed", as CI saw when the processes' shares took unequal times)
-    outs = run_two_processes(lambda i, addr: [sys.executable, os.path.join(HERE, "distributed_barrier_check.py"),
+    outs = run_two_processes(lambda i, addr: [sys.executable, os.path.join(SCRIPTS, "distributed_barrier_check.py"),
                                               "--coordinator", addr, "--process-id", str(i), "--lag", "35"],
                              env_with_devices(1), timeout=300)
     assert [o.strip() for o, _ in outs] == ["0,1", "0,1"]

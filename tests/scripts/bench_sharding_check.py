@@ -7,8 +7,8 @@ The problems are those of the runner with a cheap objective and checker: the
 are balls in configuration space (boxes' centres and half sizes), so every
 planner kind compiles in seconds on a CPU.
 
-    python tests/bench_sharding_check.py --devices all --out r.npz
-    python tests/bench_sharding_check.py --distributed localhost:PORT,2,ID --devices all --out r.npz
+    python tests/scripts/bench_sharding_check.py --devices all --out r.npz
+    python tests/scripts/bench_sharding_check.py --distributed localhost:PORT,2,ID --devices all --out r.npz
 """
 
 from __future__ import annotations
