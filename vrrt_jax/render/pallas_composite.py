@@ -61,11 +61,19 @@ try:  # Triton compiler parameters (renamed in jax 0.7.0).
 except (ImportError, AttributeError):  # pragma: no cover - jax without the Triton backend
     _TritonParams = None
 
-from vrrt_jax.render.rasterize import _CA, _CB, _CC, _COLOR, _DEPTH, _MX, _MY, _OPACITY
-
-# Feature rows of the gathered table (rasterize.py's layout).
-_R, _G, _B = range(_COLOR.start, _COLOR.stop)
-_NUM_FEATURES = _DEPTH + 1
+from vrrt_jax.render.features import (
+    BLUE,
+    CONIC_A,
+    CONIC_B,
+    CONIC_C,
+    DEPTH,
+    GREEN,
+    MEAN_X,
+    MEAN_Y,
+    NUM_FEATURES,
+    OPACITY,
+    RED,
+)
 
 # 4 warps = 128 threads for a 16x16 tile (2 pixels a thread). Untuned.
 NUM_WARPS = 4
@@ -84,8 +92,8 @@ def _is_pow2(n: int) -> bool:
 def _check(config, feats, pix):
     T, budget, F = feats.shape
     P = pix.shape[1]
-    if F != _NUM_FEATURES:
-        raise ValueError(f"pallas compositor: expected {_NUM_FEATURES} features per Gaussian, got {F}")
+    if F != NUM_FEATURES:
+        raise ValueError(f"pallas compositor: expected {NUM_FEATURES} features per Gaussian, got {F}")
     if not (_is_pow2(P) and _is_pow2(config.chunk_size)):
         raise ValueError(f"pallas compositor: tile pixels ({P}) and chunk_size ({config.chunk_size}) must be powers of two")
     for name, x in (("features", feats), ("pixel centres", pix)):
@@ -147,12 +155,12 @@ def _tile_spec(*block):
 
 def _gaussian_alpha(config, feats_ref, j, px, py):
     """Per-pixel terms of Gaussian slot ``j`` (as ``rasterize._chunk_alpha``)."""
-    dx = feats_ref[_MX, j] - px
-    dy = feats_ref[_MY, j] - py
-    ca, cb, cc = feats_ref[_CA, j], feats_ref[_CB, j], feats_ref[_CC, j]
+    dx = feats_ref[MEAN_X, j] - px
+    dy = feats_ref[MEAN_Y, j] - py
+    ca, cb, cc = feats_ref[CONIC_A, j], feats_ref[CONIC_B, j], feats_ref[CONIC_C, j]
     sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
     vis = jnp.exp(-jnp.maximum(sigma, 0.0))
-    raw = feats_ref[_OPACITY, j] * vis
+    raw = feats_ref[OPACITY, j] * vis
     alpha = jnp.minimum(raw, config.max_alpha)
     ok = (sigma >= 0.0) & (alpha >= config.min_alpha)
     return dx, dy, ca, cb, cc, vis, raw, alpha, ok
@@ -183,10 +191,10 @@ def _forward_kernel(config, feats_ref, count_ref, pix_ref, rgb_ref, depth_ref, t
             T * (1.0 - a),
             done | stops,
             jnp.where(stops, j, stop),
-            r + w * feats_ref[_R, j],
-            g + w * feats_ref[_G, j],
-            b + w * feats_ref[_B, j],
-            d + w * feats_ref[_DEPTH, j],
+            r + w * feats_ref[RED, j],
+            g + w * feats_ref[GREEN, j],
+            b + w * feats_ref[BLUE, j],
+            d + w * feats_ref[DEPTH, j],
         )
 
     def chunk(state):
@@ -275,7 +283,7 @@ def _backward_kernel(
             one_minus = 1.0 - alpha
             T = T_after / one_minus  # >= T_final > min_transmittance: safe
             w = alpha * T
-            cr, cg, cb_, z = feats_ref[_R, j], feats_ref[_G, j], feats_ref[_B, j], feats_ref[_DEPTH, j]
+            cr, cg, cb_, z = feats_ref[RED, j], feats_ref[GREEN, j], feats_ref[BLUE, j], feats_ref[DEPTH, j]
             q = g_r * cr + g_g * cg + g_b * cb_ + g_d * z
             g_alpha = T * q - R_after / one_minus
             g_raw = jnp.where(keep & (raw < config.max_alpha), g_alpha, 0.0)

@@ -49,11 +49,8 @@ import numpy as np
 from jax import lax
 
 from vrrt_jax.camera import Camera
+from vrrt_jax.render.features import CONIC_A, CONIC_B, CONIC_C, COLOR, DEPTH, MEAN_X, MEAN_Y, OPACITY
 
-# Layout of the per-Gaussian feature rows gathered into tiles.
-_MX, _MY, _CA, _CB, _CC, _OPACITY = 0, 1, 2, 3, 4, 5
-_COLOR = slice(6, 9)
-_DEPTH = 9
 
 # Full float32 products everywhere (GPUs may otherwise use TF32 for f32 dots,
 # which moves projected centres by fractions of a pixel).
@@ -490,12 +487,12 @@ def _exp_neg_jvp(primals, tangents):
 
 def _chunk_alpha(config: RasterConfig, f: jax.Array, valid: jax.Array, pix: jax.Array):
     """Alpha of a chunk of Gaussians ``f`` [C, F] at pixel centres ``pix`` [P, 2]."""
-    dx = f[None, :, _MX] - pix[:, 0:1]  # [P, C]
-    dy = f[None, :, _MY] - pix[:, 1:2]
-    ca, cb, cc = f[:, _CA], f[:, _CB], f[:, _CC]
+    dx = f[None, :, MEAN_X] - pix[:, 0:1]  # [P, C]
+    dy = f[None, :, MEAN_Y] - pix[:, 1:2]
+    ca, cb, cc = f[:, CONIC_A], f[:, CONIC_B], f[:, CONIC_C]
     sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
     vis = exp_neg(-jnp.maximum(sigma, 0.0))
-    raw = f[:, _OPACITY] * vis
+    raw = f[:, OPACITY] * vis
     alpha = jnp.minimum(raw, config.max_alpha)
     ok = valid[None, :] & (sigma >= 0) & (alpha >= config.min_alpha)
     return dx, dy, vis, raw, alpha, ok
@@ -518,8 +515,8 @@ def _forward_chunk(config: RasterConfig, f, valid, pix, first, carry: _Carry) ->
         T=carry.T * jnp.prod(1.0 - alpha, axis=1),
         done=stopped[:, -1],
         stop=jnp.where(newly, first + jnp.argmax(stopped, axis=1).astype(jnp.int32), carry.stop),
-        rgb=carry.rgb + _matmul(w, f[:, _COLOR]),
-        depth=carry.depth + _matmul(w, f[:, _DEPTH]),
+        rgb=carry.rgb + _matmul(w, f[:, COLOR]),
+        depth=carry.depth + _matmul(w, f[:, DEPTH]),
     )
 
 
@@ -540,7 +537,7 @@ def _backward_chunk(config: RasterConfig, f, valid, pix, first, stop, g_rgb, g_d
     suffix_prod = jnp.flip(jnp.cumprod(jnp.flip(one_minus, 1), axis=1), 1)  # prod_{j>=i}
     T = T_after[:, None] / suffix_prod  # >= T_final > min_transmittance: safe
     w = alpha * T
-    q = _matmul(g_rgb, f[:, _COLOR].T) + g_depth[:, None] * f[None, :, _DEPTH]  # [P, C]
+    q = _matmul(g_rgb, f[:, COLOR].T) + g_depth[:, None] * f[None, :, DEPTH]  # [P, C]
     wq = w * q
     R = R_after[:, None] + (jnp.flip(jnp.cumsum(jnp.flip(wq, 1), axis=1), 1) - wq)
     g_alpha = T * q - R / one_minus
@@ -553,12 +550,12 @@ def _backward_chunk(config: RasterConfig, f, valid, pix, first, stop, g_rgb, g_d
     u, v = pix[:, 0] - origin[0], pix[:, 1] - origin[1]
     moments = jnp.stack([jnp.ones_like(u), u, v, u * u, u * v, v * v], axis=1)  # [P, 6]
     s1, su, sv, suu, suv, svv = _matmul(g_sigma.T, moments).T  # each [C]
-    mx, my = f[:, _MX] - origin[0], f[:, _MY] - origin[1]
+    mx, my = f[:, MEAN_X] - origin[0], f[:, MEAN_Y] - origin[1]
     sdx, sdy = mx * s1 - su, my * s1 - sv
     sdxx = (mx * mx) * s1 - 2.0 * mx * su + suu
     sdyy = (my * my) * s1 - 2.0 * my * sv + svv
     sdxy = (mx * my) * s1 - mx * sv - my * su + suv
-    ca, cb, cc = f[:, _CA], f[:, _CB], f[:, _CC]
+    ca, cb, cc = f[:, CONIC_A], f[:, CONIC_B], f[:, CONIC_C]
     colour_depth = _matmul(w.T, jnp.concatenate([g_rgb, g_depth[:, None]], axis=1))  # [C, 4]
     g_chunk = jnp.concatenate(
         [
@@ -763,7 +760,7 @@ def prepare_tiles(gaussians: Gaussians, camera: Camera, config: RasterConfig = R
     proj = project_gaussians(gaussians, camera, config)
     ids, starts, counts, overflow = _bin_gaussians(proj, config, tiles_x, tiles_y)
 
-    table = jnp.concatenate(
+    table = jnp.concatenate(  # one row per Gaussian, in ``features``' order
         [
             proj.means2d,
             proj.conics,
