@@ -23,9 +23,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from vrrt_jax.kinematics import make_kinematics
+from vrrt_jax.planning import descent
 from vrrt_jax.render.fit import heldout_poses
 from vrrt_jax.render.objective import visual_goal
 from vrrt_jax.robots import Robot
@@ -65,19 +65,13 @@ def gradient_trials(robot: Robot, gaussians, n_trials: int, settings: GradientTr
     with MujocoRenderer(robot, width=settings.size, height=settings.size) as r:
         goal_images = np.stack([r.render(q, cam, depth=False).rgb for q in goals_q])
     q0s = np.clip(goals_q + settings.offset * rng.choice([-1.0, 1.0], goals_q.shape), robot.lower, robot.upper)
-    opt = optax.adam(settings.learning_rate, b1=settings.beta1, b2=settings.beta2, eps=settings.eps)
+    opt = descent.adam(settings.learning_rate, settings.beta1, settings.beta2, settings.eps)
     lower, upper = jnp.asarray(robot.lower, jnp.float32), jnp.asarray(robot.upper, jnp.float32)
 
     @jax.jit
     def descend(q0, q_goal, objective):  # objective: a VisualGoal pytree (one compile for all trials)
-        def body(carry, _):
-            q, s = carry
-            _, g = objective.value_and_grad(q)
-            u, s = opt.update(g, s, q)
-            return (jnp.clip(q + u, lower, upper), s), None
-
-        (q, _), _ = jax.lax.scan(body, (q0, opt.init(q0)), None, length=settings.steps)
-        return q, objective.value(q), objective.value(q_goal)
+        run = descent.descend(objective.value_and_grad, objective.value, opt, q0, lower, upper, settings.steps)
+        return run.q, run.loss, objective.value(q_goal)  # the last iterate, not the best: plain Adam
 
     finals, final_loss, goal_loss = [], [], []
     for q0, q_goal, goal in zip(q0s, goals_q, goal_images):

@@ -21,9 +21,8 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
-from vrrt_jax.planning import stopping
+from vrrt_jax.planning import descent, stopping
 from vrrt_jax.planning.objectives import ConfigurationGoal
 from vrrt_jax.planning.rrt_star import segment_free
 from vrrt_jax.planning.shortcut import path_length, shortcut
@@ -74,12 +73,12 @@ class DescentResult(NamedTuple):
 
 def gradient_descent(problem: Problem, params: DescentParams, max_steps: int, *, smooth_attempts: int = 0,
                      smooth_points: int = 64, key: jax.Array | None = None) -> DescentResult:
-    """Adam on ``objective (+ penalty)`` from ``q_start``, iterates clipped to the limits.
+    """Projected Adam (``descent.projected_step``) on ``objective (+ penalty)`` from ``q_start``.
 
     ``max_steps`` (static) is the length of the recorded path; ``max_iterations``
     (traced) may stop it earlier. The penalty needs ``validity.signed_distance``.
     """
-    opt = optax.adam(params.learning_rate, b1=params.beta1, b2=params.beta2)
+    opt = descent.adam(params.learning_rate, params.beta1, params.beta2)
 
     def total(q):
         """(loss + penalty, its gradient, the visual loss alone)."""
@@ -105,8 +104,7 @@ def gradient_descent(problem: Problem, params: DescentParams, max_steps: int, *,
 
     def body(c):
         q, s, loss, grad, i, stall, best, path, losses = c
-        updates, s = opt.update(grad, s, q)
-        q = jnp.clip(optax.apply_updates(q, updates), problem.lower, problem.upper)
+        q, s = descent.projected_step(opt, grad, s, q, problem.lower, problem.upper)
         new_loss, new_grad, visual = total(q)
         watched = jnp.where(params.relative_stop, jnp.minimum(best, new_loss), new_loss)
         stall = stopping.update(stall, watched, params.stop_tolerance, params.relative_stop)

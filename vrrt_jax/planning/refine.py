@@ -35,8 +35,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
+from vrrt_jax.planning import descent
 from vrrt_jax.planning.rrt_star import segment_free
 from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.tree import Tree
@@ -109,24 +109,9 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Pol
 
     Pure and jit-able with ``config`` static.
     """
-    opt = optax.adam(config.learning_rate)
-    lower, upper = validity.lower, validity.upper
-
-    def step(carry, _):
-        q, state, best_q, best_loss = carry
-        loss, grad = objective.value_and_grad(q)
-        better = loss < best_loss
-        best_q = jnp.where(better, q, best_q)
-        best_loss = jnp.where(better, loss, best_loss)
-        updates, state = opt.update(grad, state, q)
-        q = jnp.clip(optax.apply_updates(q, updates), lower, upper)
-        return (q, state, best_q, best_loss), None
-
-    loss0 = objective.value(q0)
-    (q, _, best_q, best_loss), _ = jax.lax.scan(step, (q0, opt.init(q0), q0, loss0), None, length=config.steps)
-    last_loss = objective.value(q)
-    best_q = jnp.where(last_loss < best_loss, q, best_q)
-    best_loss = jnp.minimum(last_loss, best_loss)
+    run = descent.descend(objective.value_and_grad, objective.value, descent.adam(config.learning_rate), q0,
+                          validity.lower, validity.upper, config.steps)
+    loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
     free = segment_free(validity.node_free, q0, best_q, config.n_edge_points, config.edge_resolution)
     accepted = finite & (best_loss < loss0) & free
