@@ -185,7 +185,7 @@ def conservativeness(robots, backends, n: int, n_scenes: int, n_edges: int, chun
         robot = get_robot(name)
         checkers = {b: C.make_checker(robot, backend=b) for b in backends}
         ch0 = checkers[backends[0]]
-        names = ch0.primitives.body_names
+        names = ch0.info.primitives.body_names
         per_scene = [n // n_scenes + (1 if i < n % n_scenes else 0) for i in range(n_scenes)]
         edges_per_scene = [n_edges // n_scenes + (1 if i < n_edges % n_scenes else 0) for i in range(n_scenes)]
         edge_res = {b: {"edges": 0, "ref_colliding": 0, "crossing": 0, "missed": 0, "missed_crossing": 0,
@@ -225,7 +225,7 @@ def conservativeness(robots, backends, n: int, n_scenes: int, n_edges: int, chun
                     "ref_start_distance_m": start_distance(ref, robot)}
             boxes = tuple(jnp.asarray(a) for a in sc.arrays(10))
             for b, ch in checkers.items():
-                kinds = np.array([r.kind for r in ch.rows])
+                kinds = np.array([r.kind for r in ch.info.rows])
                 t = time.perf_counter()
                 rows = np.concatenate([
                     np.asarray(sd(ch, jnp.asarray(np.resize(qs[i:i + chunk], (chunk, robot.dof)), dtype=jnp.float32), boxes))[: len(qs[i:i + chunk])]
@@ -244,12 +244,12 @@ def conservativeness(robots, backends, n: int, n_scenes: int, n_edges: int, chun
                     r["false_by_kind"][k] += int(np.sum(false & (rows[:, kinds == k].min(axis=1) <= 0)))
                 for i in np.flatnonzero(false):
                     for j in set(np.flatnonzero(rows[i] <= 0)):
-                        pr = ch.rows[j]
+                        pr = ch.info.rows[j]
                         if pr.kind in ("self", "static"):
                             r["false_pairs"][(min(pr.body1, pr.body2), max(pr.body1, pr.body2))] += 1
                 # per configuration: ours without each self pair, C MuJoCo without it
                 pair_rows = collections.defaultdict(list)
-                for j, pr in enumerate(ch.rows):
+                for j, pr in enumerate(ch.info.rows):
                     if pr.kind in ("self", "static"):
                         pair_rows[(min(pr.body1, pr.body2), max(pr.body1, pr.body2))].append(j)
                 r["per_config"].append((rows, coll, checks, pair_rows, ref_d))
@@ -367,18 +367,18 @@ def conservativeness(robots, backends, n: int, n_scenes: int, n_edges: int, chun
                 "without_top_pair": without,
             }
         entry["primitives"] = {
-            "capsules": len(ch0.primitives.capsules),
-            "spheres": len(ch0.primitives.spheres),
-            "world_welded_geoms": len(ch0.static_geoms),
-            "padding_m": ch0.padding,
-            "self_padding_m": ch0.self_padding,
-            "per_body": ch0.primitives.summary(),
+            "capsules": len(ch0.info.primitives.capsules),
+            "spheres": len(ch0.info.primitives.spheres),
+            "world_welded_geoms": len(ch0.info.static_geoms),
+            "padding_m": ch0.info.padding,
+            "self_padding_m": ch0.info.self_padding,
+            "per_body": ch0.info.primitives.summary(),
         }
         entry["excluded_pairs"] = [
             {"pair": f"{names[a]} - {names[b]}", "reason": why, "fraction": None if np.isnan(f) else f}
-            for a, b, why, f in ch0.excluded_pairs
+            for a, b, why, f in ch0.info.excluded_pairs
         ]
-        entry["self_pairs_checked"] = len(ch0.self_pairs)
+        entry["self_pairs_checked"] = len(ch0.info.self_pairs)
         print(f"  {name:6s}: " + "; ".join(
             f"{b}: missed {entry[b]['missed_collisions']}, false-collision rate {entry[b]['false_collision_rate']:.3f}"
             for b in backends

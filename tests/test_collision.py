@@ -116,41 +116,41 @@ def test_every_vertex_inside_padded_primitives(name):
 
 def test_planning_model_has_only_primitives():
     ch = checker("fetch")
-    mj = ch.mj_model
+    mj = ch.info.mj_model
     assert mj.nmesh == 0
     types = {mujoco.mjtGeom(t).name for t in mj.geom_type}
     assert types <= {"mjGEOM_CAPSULE", "mjGEOM_SPHERE", "mjGEOM_BOX"}
-    assert len(ch.obstacle_geoms) == 10
+    assert len(ch.info.obstacle_geoms) == 10
     # The world-welded bodies (base, torso, head) are checked by hand.
-    names = ch.primitives.body_names
-    static = {names[b] for b in ch.primitives.static_bodies}
+    names = ch.info.primitives.body_names
+    static = {names[b] for b in ch.info.primitives.static_bodies}
     assert {"robot0:base_link", "robot0:torso_lift_link", "robot0:head_pan_link"} <= static
     assert mjx_model_ok(ch)
 
 
 def mjx_model_ok(ch) -> bool:
     m = ch.model
-    return int(m.ngeom) == ch.mj_model.ngeom
+    return int(m.ngeom) == ch.info.mj_model.ngeom
 
 
 def test_excluded_pairs_are_documented():
     ch = checker("panda")
-    names = ch.primitives.body_names
-    excluded = {(names[a], names[b]): why for a, b, why, _ in ch.excluded_pairs}
+    names = ch.info.primitives.body_names
+    excluded = {(names[a], names[b]): why for a, b, why, _ in ch.info.excluded_pairs}
     # MuJoCo's parent filter skips world-welded parents: excluded explicitly.
     assert excluded[("panda0_link0", "panda0_link1")] == "adjacent"
     # link5 and link7 touch around the short link6 (MoveIt's "Default").
     assert excluded[("panda0_link5", "panda0_link7")].startswith("structural")
     assert "panda0_link0 - panda0_link1: adjacent" in ch.describe()
-    assert all(tuple(p) not in ch.self_pairs for p in [(a, b) for a, b, _, _ in ch.excluded_pairs])
+    assert all(tuple(p) not in ch.info.self_pairs for p in [(a, b) for a, b, _, _ in ch.info.excluded_pairs])
     # Fetch's convex-hull artifact (ROBOT_EXCLUDES) is not checked, unless asked.
     fetch = checker("fetch")
-    names = fetch.primitives.body_names
-    excluded = {(names[a], names[b]): why for a, b, why, _ in fetch.excluded_pairs}
+    names = fetch.info.primitives.body_names
+    excluded = {(names[a], names[b]): why for a, b, why, _ in fetch.info.excluded_pairs}
     assert excluded[("robot0:torso_lift_link", "robot0:shoulder_lift_link")] == "user"
     everything = C.make_checker("fetch", backend="jax", exclude_pairs=())
     pair = tuple(sorted((names.index("robot0:torso_lift_link"), names.index("robot0:shoulder_lift_link"))))
-    assert pair in everything.self_pairs and pair not in fetch.self_pairs
+    assert pair in everything.info.self_pairs and pair not in fetch.info.self_pairs
 
 
 @pytest.mark.parametrize("name", ROBOT_NAMES)
@@ -203,7 +203,7 @@ def test_backends_agree(name):
     a = np.asarray(_sd(checker(name, "mjx"), qs, boxes_of(sc)))
     b = np.asarray(_sd(checker(name, "jax"), qs, boxes_of(sc)))
     np.testing.assert_allclose(a, b, atol=2e-5)
-    assert np.mean(a < checker(name).margin) > 0.2  # many within the margin: distances compared
+    assert np.mean(a < checker(name).info.margin) > 0.2  # many within the margin: distances compared
 
 
 def test_sphere_box_distance_exact_within_margin():
@@ -216,16 +216,16 @@ def test_sphere_box_distance_exact_within_margin():
     q = robot.random_q(np.random.default_rng(3))
     rows = np.asarray(_rows(ch, jnp.asarray(q, dtype=jnp.float32), boxes_of(sc)))
     culled = np.asarray(_rows(checker("panda"), jnp.asarray(q, dtype=jnp.float32), boxes_of(sc)))
-    assert checker("panda").culled == ("obstacle",)
+    assert checker("panda").info.culled == ("obstacle",)
     assert culled.min() == pytest.approx(rows.min(), abs=2e-5)
-    mj = ch.mj_model
+    mj = ch.info.mj_model
     d = mujoco.MjData(mj)
     d.qpos[:] = mj.qpos0
-    d.qpos[list(ch.qpos_adr)] = q
+    d.qpos[list(ch.info.qpos_adr)] = q
     mujoco.mj_kinematics(mj, d)
     pos, half, quat = sc.arrays(10)
     checked = 0
-    for i, r in enumerate(ch.rows):
+    for i, r in enumerate(ch.info.rows):
         if r.kind != "obstacle" or r.body2 < -len(sc.boxes):
             continue
         slot = -1 - r.body2
@@ -234,9 +234,9 @@ def test_sphere_box_distance_exact_within_margin():
         local = R.reshape(3, 3).T @ (d.geom_xpos[r.geom1] - pos[slot])
         e = np.abs(local) - half[slot]
         sdf = np.linalg.norm(np.maximum(e, 0)) + min(e.max(), 0) - mj.geom_size[r.geom1, 0]
-        assert rows[i] == pytest.approx(min(sdf, ch.margin), abs=2e-5)
+        assert rows[i] == pytest.approx(min(sdf, ch.info.margin), abs=2e-5)
         checked += 1
-    assert checked == len(ch.sphere_geoms) * len(sc.boxes)
+    assert checked == len(ch.info.sphere_geoms) * len(sc.boxes)
 
 
 # ---------------------------------------------------------------- gradients
@@ -252,7 +252,7 @@ def test_gradient_matches_finite_differences():
     for q in robot.random_q(rng, 300):
         rows = np.sort(np.asarray(_rows(ch, jnp.asarray(q, dtype=jnp.float32), bx)))
         # smooth where one row is the minimum by a gap, inside the margin
-        if not (-0.03 < rows[0] < ch.margin - 0.01 and rows[1] - rows[0] > 0.005):
+        if not (-0.03 < rows[0] < ch.info.margin - 0.01 and rows[1] - rows[0] > 0.005):
             continue
         v, g = _grad(ch, jnp.asarray(q, dtype=jnp.float32), bx)
         assert np.all(np.isfinite(np.asarray(g)))
@@ -470,7 +470,7 @@ def test_clearance():
     sd = np.asarray(_sd(ch, jnp.asarray(qs, dtype=jnp.float32), bx))
     np.testing.assert_array_equal(_free(ch, qs, bx, 0.02), sd > 0.02)
     with pytest.raises(C.CollisionError):
-        C.is_free(ch, qs[0], bx, clearance=ch.margin)
+        C.is_free(ch, qs[0], bx, clearance=ch.info.margin)
 
 
 # ---------------------------------------------------------------- errors
