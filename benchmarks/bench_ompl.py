@@ -80,13 +80,11 @@ class Ours:
 
         from vrrt_jax.planning.objectives import ConfigurationGoal
         from vrrt_jax.planning.validity import scene_validity
-        from vrrt_jax.planning.vrrt import Problem
+        from vrrt_jax.planning.vrrt import make_problem
 
         r = self.robot
-        d = r.dof
-        return Problem(jnp.asarray(r.q_start, jnp.float32), jnp.asarray(r.lower, jnp.float32),
-                       jnp.asarray(r.upper, jnp.float32), ConfigurationGoal(jnp.zeros(d)),
-                       scene_validity(self.checker, scene, r), jnp.zeros(d), jnp.asarray(False))
+        return make_problem(r.q_start, r.lower, r.upper, ConfigurationGoal(jnp.zeros(r.dof)),
+                            scene_validity(self.checker, scene, r))
 
     def solve(self, scene, q_goal, seed: int):
         import jax
@@ -242,7 +240,7 @@ def main(argv=None) -> int:
         return 2
     ou.RNG.setSeed(args.seed + 1)  # once, before OMPL samples anything (its sampling is then reproducible)
 
-    from vrrt_jax.bench.runner import PATH_RESOLUTION
+    from vrrt_jax.bench.context import PATH_RESOLUTION
     from vrrt_jax.bench.stamp import device_name, stamp, write_results
     from vrrt_jax.collision import path_is_free
     from vrrt_jax.robots import get_robot

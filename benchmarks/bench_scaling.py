@@ -2,7 +2,7 @@
 
 Strong scaling: the same ``--problems`` dataset tasks are planned by each
 device count, in batches of ``--per-device`` problems per device, with the
-runner's own batched solve (``runner.make_solve`` + ``runner.Executor``:
+runner's own batched solve (``kinds.make_solve`` + ``executor.Executor``:
 ``jit(vmap)`` on one device, ``shard_map`` over a 1-D ``("problems",)`` mesh
 on several). Compilation is timed apart; the throughput is
 ``problems * 3600 / planning seconds`` (host-side result checks excluded). A
@@ -52,8 +52,12 @@ def main(argv=None) -> int:
 
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
+    from vrrt_jax.bench.context import robot_context
+    from vrrt_jax.bench.executor import Executor
+    from vrrt_jax.bench.kinds import make_solve, method_params
     from vrrt_jax.bench.methods import get_method, parse_overrides
-    from vrrt_jax.bench.runner import Executor, Job, RunSpec, _items, make_solve, method_params, robot_context, select_tasks
+    from vrrt_jax.bench.runner import Job, RunSpec, _items
+    from vrrt_jax.bench.spec import select_tasks
     from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 
     method = get_method(args.method).with_overrides(parse_overrides(args.set))

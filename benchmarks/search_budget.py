@@ -31,8 +31,8 @@ from vrrt_jax.api import Planner
 from vrrt_jax.bench.budget import best_by_iteration, stop_iteration
 from vrrt_jax.bench.dataset import MOTION, load_tasks
 from vrrt_jax.bench.methods import get_method
-from vrrt_jax.bench.metrics import SUCCESS_JOINT_ERROR
-from vrrt_jax.bench.runner import resize_image
+from vrrt_jax.metrics import SUCCESS_JOINT_ERROR
+from vrrt_jax.bench.context import resize_image
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.io import read_image
 from vrrt_jax.planning.vrrt import plan

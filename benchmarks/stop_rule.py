@@ -30,7 +30,7 @@ from collections import defaultdict
 import numpy as np
 
 from vrrt_jax.bench import anytime
-from vrrt_jax.bench.runner import read_results
+from vrrt_jax.bench.results import read_results
 from vrrt_jax.bench.stamp import markdown_table, stamp, write_results
 from vrrt_jax.planning.stopping import PAPER_STOP
 

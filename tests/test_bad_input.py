@@ -702,7 +702,7 @@ def bench_dataset(root, lines=None, manifest=None):
 
 
 def bench_record(**kw) -> dict:
-    from vrrt_jax.bench.runner import SCHEMA
+    from vrrt_jax.bench.results import SCHEMA
 
     return {"schema": SCHEMA, "task_id": "ur5e-motion-b0.5-0000", "robot": "ur5e", "kind": "motion", "bin": 0.5,
             "distance": 0.5, "method": "vrrt", "seed": 0, "success": True, "device": "cpu", **kw}
@@ -757,11 +757,10 @@ def test_cli_bench_make_dataset_errors(capsys, tmp_path, files, monkeypatch):
 def test_make_dataset_is_written_whole_or_not_at_all(capsys, tmp_path, monkeypatch):
     """A dataset is made in a temporary folder, renamed to --out when complete: a run that fails
     half-way (here: too few feasible goals, after an image was written) leaves nothing."""
-    from vrrt_jax import collision
     from vrrt_jax.bench import dataset as D
 
     out = tmp_path / "ds"
-    monkeypatch.setattr(collision, "make_checker", lambda *a, **k: None)
+    monkeypatch.setattr(D, "make_checker", lambda *a, **k: None)
     monkeypatch.setattr(D, "FeasibilityPlanner", lambda *a, **k: None)
 
     def tasks(robot, config, out_dir, kind, *a, fail, **k):
@@ -940,7 +939,8 @@ def test_cli_bench_run_resume_ties_results_to_the_model_content_and_mujoco_check
     import shutil
 
     from vrrt_jax.bench.methods import METHODS
-    from vrrt_jax.bench.runner import RunSpec, settings_hash
+    from vrrt_jax.bench.results import settings_hash
+    from vrrt_jax.bench.runner import RunSpec
     from vrrt_jax.io import file_sha256
 
     data = bench_dataset(tmp_path / "data")

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from vrrt_jax.bench import methods as M
+from vrrt_jax import metrics as vm
 from vrrt_jax.bench import metrics, paper, report
-from vrrt_jax.bench.runner import SCHEMA, ResultsFile, hint_for, read_results, task_key
+from vrrt_jax.bench.results import SCHEMA, ResultsFile, read_results
+from vrrt_jax.bench.runner import hint_for, task_key
 from vrrt_jax.cli import main
 
 
@@ -39,7 +41,7 @@ def test_registry_has_paper_methods_and_groups():
     assert M.METHODS["dr_robot"].descent_params().collision_weight == 0
     assert M.METHODS["vrrt_hint0.15"].hint_noise == 0.15 and M.METHODS["vrrt_hint0.15"].planner_params().hint_ratio > 0
     # traced-only ablations share vRRT's static config (one compilation)
-    from vrrt_jax.bench.runner import compile_key
+    from vrrt_jax.bench.kinds import compile_key
 
     assert compile_key(M.METHODS["vrrt_r0.9"]) == compile_key(M.METHODS["vrrt"]) == compile_key(M.METHODS["vrrt_hint0.05"])
     assert compile_key(M.METHODS["vrrt_uniform"]) != compile_key(M.METHODS["vrrt"])
@@ -109,12 +111,15 @@ def test_task_keys_and_hints_are_deterministic():
 def test_psnr_and_success():
     a = np.zeros((4, 4, 3))
     b = np.full((4, 4, 3), 0.1)
-    assert metrics.psnr(a, b) == pytest.approx(20.0)
-    assert metrics.psnr(a, a) == metrics.PSNR_CAP
+    assert vm.psnr(a, b) == pytest.approx(20.0)
+    assert vm.psnr(a, a) == vm.PSNR_CAP
     with pytest.raises(ValueError, match="shapes"):
-        metrics.psnr(a, b[:2])
-    assert metrics.mean_joint_error([0, 0.1], [0.1, 0.0]) == pytest.approx(0.1)
-    assert metrics.is_success(True, 0.049) and not metrics.is_success(True, 0.05) and not metrics.is_success(False, 0.0)
+        vm.psnr(a, b[:2])
+    assert vm.mean_joint_error([0, 0.1], [0.1, 0.0]) == pytest.approx(0.1)
+    assert vm.is_success(True, 0.049) and not vm.is_success(True, 0.05) and not vm.is_success(False, 0.0)
+    # The traced PSNR (the Gaussian fit's training metric) is the host one, capped the same way.
+    for mse in (1e-2, 3.7e-4, 1e-12):
+        assert float(vm.traced_psnr_from_mse(jnp.float32(mse))) == pytest.approx(vm.psnr_from_mse(mse), abs=1e-4)
 
 
 def rec(task, method, bin_, success, seconds=1.0, pl=1.0, robot="ur5e", kind="motion", seed=0, **kw):
@@ -242,7 +247,8 @@ def test_settings_hash_covers_the_model_content_and_the_mujoco_check(tmp_path):
     """Every input that changes a result changes the hash; the model enters by content, not path."""
     import shutil
 
-    from vrrt_jax.bench.runner import RunSpec, model_identity, settings_diff, settings_entry, settings_hash
+    from vrrt_jax.bench.results import model_identity, settings_diff, settings_entry, settings_hash
+    from vrrt_jax.bench.runner import RunSpec
     from vrrt_jax.models import shipped_path
 
     m = M.METHODS["vrrt"]
@@ -356,7 +362,8 @@ def test_plan_jobs_resume_and_recovered_goals(tmp_path):
 def test_records_of_two_stage_and_recovered_goal_methods():
     import types
 
-    from vrrt_jax.bench.runner import Job, Out, RunSpec, _record
+    from vrrt_jax.bench.kinds import Out
+    from vrrt_jax.bench.runner import Job, RunSpec, _record
 
     t = _task(0)
     ctx = types.SimpleNamespace(size=48, model={"sha256": "0" * 64, "path": "/m/ur5e.npz", "shipped": False})
@@ -396,7 +403,7 @@ def test_records_of_two_stage_and_recovered_goal_methods():
 
 
 def test_resize_image_keeps_content():
-    from vrrt_jax.bench.runner import resize_image
+    from vrrt_jax.bench.context import resize_image
 
     img = np.zeros((96, 96, 3), np.float32)
     img[:48] = 1.0

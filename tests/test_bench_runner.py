@@ -30,7 +30,7 @@ def bench_run(dataset_dir, out, *extra):
 def test_run_resume_and_records(dataset, tmp_path, capsys):
     from vrrt_jax.render.mujoco import MujocoRenderer
     from vrrt_jax.io import read_image
-    from vrrt_jax.bench.metrics import psnr
+    from vrrt_jax.metrics import psnr
     from vrrt_jax.robots import get_robot
 
     root, tasks = dataset

@@ -122,7 +122,7 @@ def test_a_process_that_comes_late_still_joins_the_gather():
 
 
 def test_devices_argument_errors():
-    from vrrt_jax.bench.runner import parse_devices
+    from vrrt_jax.bench.executor import parse_devices
 
     assert parse_devices("all", 4) == 4 and parse_devices("2", 4) == 2
     with pytest.raises(ValueError, match="--devices: asked for 5"):

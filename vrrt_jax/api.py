@@ -28,6 +28,7 @@ import numpy as np
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
+from vrrt_jax.metrics import SUCCESS_JOINT_ERROR, is_success  # noqa: F401  (api.SUCCESS_JOINT_ERROR kept)
 from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
 from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish, search
@@ -35,8 +36,6 @@ from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
 from vrrt_jax.scene import Scene
-
-SUCCESS_JOINT_ERROR = 0.05  # rad, mean absolute joint error (paper Sec. 4)
 
 
 class PlanningError(ValueError):
@@ -381,5 +380,5 @@ class Planner:
         if true_goal is not None:
             err = float(np.mean(np.abs(final_q - np.asarray(true_goal, np.float64))))
             out.mean_joint_error = err
-            out.success = bool(free and err < SUCCESS_JOINT_ERROR)
+            out.success = is_success(free, err)
         return out

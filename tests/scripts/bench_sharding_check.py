@@ -1,5 +1,5 @@
 """Plan a batch of cheap problems through the benchmark runner's batched solve
-(``runner.make_solve`` + ``runner.Executor``: the code ``vrrt bench run`` uses)
+(``kinds.make_solve`` + ``executor.Executor``: the code ``vrrt bench run`` uses)
 and save every output, for the sharding tests (run as a script in a subprocess).
 
 The problems are those of the runner with a cheap objective and checker: the
@@ -23,7 +23,7 @@ import numpy as np
 D = 3
 N_BOXES = 2
 KINDS = ("vrrt", "dr_robot", "prof_robot", "dr_robot_rrt_star", "rrt_star")
-SMALL = {"capacity": 96, "batch_size": 8, "frontier_size": 16, "rewire_neighbours": 2, "history_length": 8,
+SMALL = {"capacity": 96, "batch_size": 8, "frontier_size": 16, "rewire_neighbours": 2, "history_length": 12,
          "shortcut_attempts": 4, "max_iterations": 12, "patience": 4}
 
 
@@ -66,10 +66,11 @@ def fake_types():
 
 
 def problems(n: int):
-    """Host arrays of n problems (``runner.Item`` fields) and the shared template."""
+    """Host arrays of n problems (``kinds.Item`` fields) and the shared template."""
     import jax.numpy as jnp
 
-    from vrrt_jax.bench.runner import Item, Shared, task_key
+    from vrrt_jax.bench.kinds import Item, Shared
+    from vrrt_jax.bench.runner import task_key
 
     PixelGoal, BallValidity = fake_types()
     rng = np.random.default_rng(0)
@@ -99,7 +100,8 @@ def solve_all(devices: str, n: int, batch: int) -> dict:
     import jax
 
     from vrrt_jax.bench.methods import METHODS
-    from vrrt_jax.bench.runner import Executor, make_solve, method_params
+    from vrrt_jax.bench.executor import Executor
+    from vrrt_jax.bench.kinds import make_solve, method_params
 
     executor = Executor(devices)
     batch = executor.batch_size(batch)

@@ -38,7 +38,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from vrrt_jax.bench.metrics import SUCCESS_JOINT_ERROR
+from vrrt_jax.metrics import is_success
 from vrrt_jax.planning import stopping
 
 CHECKPOINTS = (25, 50, 100, 200, 400, 800, 1600)
@@ -131,10 +131,7 @@ def success_at(record: dict, iteration: int) -> bool | None:
     got = _answer_at(record, iteration)
     if got is None:
         return None
-    ok = got[0] < SUCCESS_JOINT_ERROR
-    if record.get("kind") == "motion":
-        ok = ok and bool(record.get("path_free", True))
-    return ok
+    return is_success(record.get("kind") != "motion" or record.get("path_free", True), got[0])
 
 
 def success_curve(records: Sequence[dict], budgets: Iterable[int] = CHECKPOINTS) -> dict:
@@ -198,5 +195,5 @@ def replay_stop(record: dict, tolerance: float, patience: int, relative: bool = 
     else:
         raise ValueError(f"record {record.get('task_id')}/{record.get('method')} has nothing to replay")
     per_it = record.get("seconds_per_iteration") or 0.0
-    ok = error < SUCCESS_JOINT_ERROR and (record.get("kind") != "motion" or bool(record.get("path_free", True)))
-    return {"iteration": t, "error": error, "success": bool(ok), "seconds": t * per_it}
+    ok = is_success(record.get("kind") != "motion" or record.get("path_free", True), error)
+    return {"iteration": t, "error": error, "success": ok, "seconds": t * per_it}

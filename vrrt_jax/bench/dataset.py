@@ -30,11 +30,19 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
+from tqdm.auto import tqdm
 
-from vrrt_jax.io import write_image, write_text_atomic
+from vrrt_jax.bench.stamp import stamp
+from vrrt_jax.collision import contact_along_path, make_checker
+from vrrt_jax.io import write_atomic, write_image, write_text_atomic
+from vrrt_jax.planning.baselines import explicit_goal_problem, rrt_star_params
+from vrrt_jax.planning.validity import scene_validity, start_free_test
+from vrrt_jax.planning.vrrt import GOAL_REACHED, PlannerConfig, make_problem, plan
+from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.robots import Robot, get_robot
-from vrrt_jax.scene import Scene, generate_scene
+from vrrt_jax.scene import Scene, compile_scene, generate_scene
 
 BINS = (0.5, 1.0, 1.5, 2.0, 2.5)
 MOTION, POSE = "motion", "pose"
@@ -149,21 +157,9 @@ def sample_goal_candidates(robot: Robot, rng: np.random.Generator, center: float
 
 
 def mujoco_path_collides(robot: Robot, scene: Scene | None, path: np.ndarray, resolution: float = 0.005) -> bool:
-    """C MuJoCo on the original meshes, densely along ``path`` [T, d]."""
-    import mujoco
-
-    from vrrt_jax.scene import compile_scene
-
+    """C MuJoCo on the original meshes, densely along ``path`` [T, d] (``collision.contact_along_path``)."""
     model = compile_scene(robot, scene)
-    data = mujoco.MjData(model)
-    for a, b in zip(path[:-1], path[1:]):
-        n = max(int(np.ceil(np.max(np.abs(b - a)) / resolution)), 1)
-        for t in np.linspace(0.0, 1.0, n + 1):
-            data.qpos[:] = robot.qpos(a + t * (b - a), model)
-            mujoco.mj_forward(model, data)
-            if data.ncon > 0:
-                return True
-    return False
+    return contact_along_path(robot, model, mujoco.MjData(model), path, resolution)
 
 
 class FeasibilityPlanner:
@@ -175,28 +171,14 @@ class FeasibilityPlanner:
     """
 
     def __init__(self, robot: Robot, checker, config: DatasetConfig):
-        from vrrt_jax.planning.baselines import rrt_star_params
-        from vrrt_jax.planning.vrrt import PlannerConfig, Problem, plan
-
         self.robot, self.checker = robot, checker
         self.config = PlannerConfig(capacity=config.rrt_capacity, batch_size=32, frontier_size=64,
                                     rewire_neighbours=0, history_length=8, shortcut_attempts=50)
         self.params = rrt_star_params(max_iterations=config.rrt_iterations)
 
         def solve(validity, boxes, q_goal, key):
-            from vrrt_jax.planning.baselines import explicit_goal_problem
-
             validity = dataclasses.replace(validity, boxes=boxes)
-            d = q_goal.shape[-1]
-            problem = Problem(
-                q_start=jnp.asarray(robot.q_start, jnp.float32),
-                lower=validity.lower,
-                upper=validity.upper,
-                objective=None,
-                validity=validity,
-                hint=jnp.zeros(d),
-                has_hint=jnp.asarray(False),
-            )
+            problem = make_problem(robot.q_start, validity.lower, validity.upper, None, validity)
             r = plan(self.config, self.params, explicit_goal_problem(problem, q_goal), key)
             return r.stop_reason, r.path, r.path_points, r.path_length, r.final_loss
 
@@ -210,8 +192,6 @@ class FeasibilityPlanner:
 
     def __call__(self, validity, boxes, goals: np.ndarray, key) -> list[tuple[bool, np.ndarray, float]]:
         """Plan to ``goals`` [m, d], goal j in the scene with boxes ``boxes[j]``."""
-        from vrrt_jax.planning.vrrt import GOAL_REACHED
-
         keys = jax.random.split(key, len(goals))
         stop, path, points, length, loss = jax.device_get(
             self._solve(validity, boxes, jnp.asarray(goals, jnp.float32), keys))
@@ -233,18 +213,12 @@ def make_robot_tasks(robot: Robot, config: DatasetConfig, out_dir: str, kind: st
     one vmapped RRT call and keeps every verified goal whose scene still needs
     one and whose path C MuJoCo finds free; so the scenes get equal shares.
     """
-    from vrrt_jax.collision import make_checker
-    from vrrt_jax.planning.validity import scene_validity
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     rng = np.random.default_rng([config.seed, zlib.crc32(robot.name.encode()), 0 if kind == MOTION else 1])
     checker = make_checker(robot, n_slots=10) if checker is None else checker
     robot_dir = os.path.join(out_dir, robot.name)
     os.makedirs(os.path.join(robot_dir, "scenes"), exist_ok=True)
     os.makedirs(os.path.join(robot_dir, "images"), exist_ok=True)
     if kind == MOTION:
-        from vrrt_jax.planning.validity import start_free_test
-
         accept = start_free_test(checker, robot)
         scenes = [generate_scene(robot, config.seed * 1000 + k, accept=accept) for k in range(config.n_scenes)]
         scene_files = []
@@ -323,10 +297,6 @@ def make_dataset(config: DatasetConfig, out_dir: str, *, progress: bool = True) 
     The dataset is made in a temporary folder renamed to ``out_dir`` once
     complete: a failed or interrupted run leaves nothing behind.
     """
-    from vrrt_jax.bench.stamp import stamp
-    from vrrt_jax.collision import make_checker
-    from vrrt_jax.io import write_atomic
-
     t0 = time.perf_counter()
     manifest = {"format": DATASET_FORMAT, "version": DATASET_VERSION}
 
@@ -335,8 +305,6 @@ def make_dataset(config: DatasetConfig, out_dir: str, *, progress: bool = True) 
         total = len(config.robots) * len(config.kinds) * len(config.bins) * config.tasks_per_bin
         bar = None
         if progress:
-            from tqdm.auto import tqdm
-
             bar = tqdm(total=total, desc="dataset", unit="task")
         counts = {}
         try:

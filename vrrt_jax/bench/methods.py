@@ -6,18 +6,9 @@ only here share one compiled planner), ``DescentParams`` (the gradient-descent
 baselines) and the explicit-goal RRT* stage. The runner records the resolved
 settings of every task, and the report builds its tables from method names.
 
-Kinds:
-
-* ``vrrt``: Visual-RRT (``planning.vrrt.plan``) on the visual objective.
-* ``dr_robot``: Adam on q from the start; the iterates are the path.
-* ``prof_robot``: ``dr_robot`` plus the MJX signed-distance penalty and
-  collision-checked smoothing.
-* ``dr_robot_rrt_star``: Dr.Robot's final q as the explicit goal of RRT* on
-  the vRRT tree machinery (``rrt_star_params``).
-* ``rrt_star``: explicit-goal RRT* to the task's true goal (a reference; the
-  dataset's feasibility test is the same planner without rewiring).
-* ``rrt_star_to``: explicit-goal RRT* to the final configuration another
-  method (``source``) recovered on the same task (paper Tab. S3).
+Kinds (``bench.kinds.KINDS``): ``vrrt``, ``dr_robot``, ``prof_robot``,
+``dr_robot_rrt_star``, ``rrt_star`` and ``rrt_star_to``; each says which setting
+groups it reads.
 
 The ablations of the paper (all on top of ``vrrt``):
 
@@ -50,11 +41,10 @@ import hashlib
 import json
 from typing import Any, Mapping
 
+from vrrt_jax.bench.kinds import KINDS
 from vrrt_jax.planning.baselines import DescentParams, rrt_star_params
 from vrrt_jax.planning.refine import RefineConfig
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
-
-KINDS = ("vrrt", "dr_robot", "prof_robot", "dr_robot_rrt_star", "rrt_star", "rrt_star_to")
 
 # The benchmark's base settings: the paper's (Sec. 4 and supplement), with a
 # tree large enough for the iteration limit (PlannerParams.max_iterations, 1000)
@@ -79,7 +69,7 @@ class Method:
     """One named benchmark setting.
 
     name: identifier used in result files and reports.
-    kind: one of ``KINDS``.
+    kind: one of ``bench.kinds.KINDS``.
     config, params, descent, rrt: overrides of ``PlannerConfig``,
       ``PlannerParams`` (vRRT), ``DescentParams`` and the RRT* stage's
       ``PlannerParams`` (``rrt_star_params``).
@@ -105,16 +95,19 @@ class Method:
 
     def __post_init__(self):
         if self.kind not in KINDS:
-            raise ValueError(f"method {self.name!r}: kind {self.kind!r} is not one of {KINDS}")
+            raise ValueError(f"method {self.name!r}: kind {self.kind!r} is not one of {tuple(KINDS)}")
         for field, allowed in (("config", _CONFIG_FIELDS), ("params", _PARAM_FIELDS), ("descent", _DESCENT_FIELDS),
                                ("rrt", _PARAM_FIELDS)):
             bad = sorted(set(getattr(self, field)) - allowed)
             if bad:
                 raise ValueError(f"method {self.name!r}: unknown {field} field(s) {bad}")
-        if (self.kind == "rrt_star_to") != (self.source is not None):
-            raise ValueError(f"method {self.name!r}: 'source' is required by kind rrt_star_to and only by it")
-        if self.refine_factor is not None and (self.kind != "vrrt" or int(self.refine_factor) < 2):
-            raise ValueError(f"method {self.name!r}: refine_factor needs kind vrrt and a factor of at least 2")
+        kind = KINDS[self.kind]
+        if (kind.target == "source") != (self.source is not None):
+            sourced = " or ".join(k.name for k in KINDS.values() if k.target == "source")
+            raise ValueError(f"method {self.name!r}: 'source' is required by kind {sourced} and only by it")
+        if self.refine_factor is not None and (not kind.polish or int(self.refine_factor) < 2):
+            polished = " or ".join(k.name for k in KINDS.values() if k.polish)
+            raise ValueError(f"method {self.name!r}: refine_factor needs kind {polished} and a factor of at least 2")
         if self.refine and self.refine_factor is None:
             raise ValueError(f"method {self.name!r}: refine settings without a refine_factor")
         RefineConfig(**self.refine)  # raises on unknown or bad fields
@@ -127,8 +120,7 @@ class Method:
         return PlannerParams(**{**BASE_PARAMS, **self.params})
 
     def descent_params(self) -> DescentParams:
-        base = {"collision_weight": 100.0} if self.kind == "prof_robot" else {}
-        return DescentParams(**{**base, **BASE_DESCENT, **self.descent})
+        return DescentParams(**{**KINDS[self.kind].descent_defaults, **BASE_DESCENT, **self.descent})
 
     def rrt_params(self) -> PlannerParams:
         return rrt_star_params(**{**BASE_RRT, **self.rrt})
@@ -139,16 +131,17 @@ class Method:
     def settings(self) -> dict:
         """Every resolved setting (JSON-able), as recorded with each result."""
         out: dict[str, Any] = {"kind": self.kind}
-        if "config" in self.groups():
+        groups = self.groups()
+        if "config" in groups:
             config = dataclasses.asdict(self.planner_config())
             for name in MEMORY_ONLY_CONFIG:  # how much is evaluated at once, not what: the same results
                 config.pop(name)
             out["config"] = config
-        if self.kind == "vrrt":
+        if "params" in groups:
             out["params"] = _plain(dataclasses.asdict(self.planner_params()))
-        if self.kind in ("dr_robot", "prof_robot", "dr_robot_rrt_star"):
+        if "descent" in groups:
             out["descent"] = _plain(dataclasses.asdict(self.descent_params()))
-        if self.kind in ("dr_robot_rrt_star", "rrt_star", "rrt_star_to"):
+        if "rrt" in groups:
             out["rrt"] = _plain(dataclasses.asdict(self.rrt_params()))
         if self.hint_noise is not None:
             out["hint_noise"] = self.hint_noise
@@ -163,14 +156,7 @@ class Method:
 
     def groups(self) -> tuple[str, ...]:
         """The setting groups this kind uses."""
-        return {
-            "vrrt": ("config", "params"),
-            "dr_robot": ("descent",),
-            "prof_robot": ("descent",),
-            "dr_robot_rrt_star": ("config", "descent", "rrt"),
-            "rrt_star": ("config", "rrt"),
-            "rrt_star_to": ("config", "rrt"),
-        }[self.kind]
+        return KINDS[self.kind].groups
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> "Method":
         """This method with ``--set`` style overrides routed to its groups.

@@ -1,9 +1,7 @@
-"""Benchmark metrics (paper Sec. 4) and their aggregation over result records.
+"""Aggregation of benchmark records over tasks (paper Sec. 4), as the paper's tables report them.
 
-Per task (``runner``): success = a collision-free path whose final
-configuration is within ``SUCCESS_JOINT_ERROR`` = 0.05 rad mean absolute
-joint error of the true goal; path length in C-space (rad); planning time (s);
-PSNR of the render at the final configuration against the goal image.
+Each record's own metrics (success, mean joint error, PSNR) come from
+``vrrt_jax.metrics``, the one place of the success rule and PSNR.
 
 Per (robot, method, bin) (``summarize``), as in the paper's tables: SR over all
 tasks; Time and PL over successful tasks only; mean joint error and PSNR over
@@ -14,41 +12,10 @@ all tasks (Tab. 2); the "Avg." column is the mean of the per-bin values
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from typing import Iterable, Sequence
 
 import numpy as np
-
-SUCCESS_JOINT_ERROR = 0.05  # rad (paper Sec. 4); the same as vrrt_jax.api
-PSNR_CAP = 100.0  # dB for identical images (finite, so means stay finite)
-
-
-def mean_joint_error(final_q, q_goal) -> float:
-    """Mean absolute joint error (rad)."""
-    return float(np.mean(np.abs(np.asarray(final_q, np.float64) - np.asarray(q_goal, np.float64))))
-
-
-def is_success(path_free: bool, joint_error: float, threshold: float = SUCCESS_JOINT_ERROR) -> bool:
-    return bool(path_free) and bool(joint_error < threshold)
-
-
-def psnr(image, reference, max_value: float = 1.0) -> float:
-    """PSNR (dB) of ``image`` vs ``reference`` (same shape, values in [0, max_value])."""
-    a = np.asarray(image, np.float64)
-    b = np.asarray(reference, np.float64)
-    if a.shape != b.shape:
-        raise ValueError(f"psnr: shapes differ, {a.shape} vs {b.shape}")
-    mse = float(np.mean(np.square(a - b)))
-    return psnr_from_mse(mse, max_value)
-
-
-def psnr_from_mse(mse: float, max_value: float = 1.0) -> float:
-    if not np.isfinite(mse):
-        return float("nan")
-    if mse <= max_value**2 * 10 ** (-PSNR_CAP / 10):
-        return PSNR_CAP
-    return float(10.0 * math.log10(max_value**2 / mse))
 
 
 def _mean(values: Sequence[float]) -> float | None:

@@ -1,6 +1,6 @@
 """The benchmark report (``vrrt bench report``): the paper's tables from result files.
 
-Reads ``vrrt bench run`` records (JSONL, ``runner.SCHEMA``), by default every
+Reads ``vrrt bench run`` records (JSONL, ``results.SCHEMA``), by default every
 results file under ``benchmarks/results/``, and writes markdown tables in the
 paper's layout with the paper's numbers (``paper.py``) in rows marked
 "paper" right below ours, plus success-rate-by-bin plots:
@@ -30,7 +30,7 @@ from typing import Iterable, Sequence
 
 from vrrt_jax.bench import anytime, metrics, paper
 from vrrt_jax.bench import methods as M
-from vrrt_jax.bench.runner import SCHEMA
+from vrrt_jax.bench.results import SCHEMA, read_results
 
 BIN_KEYS = paper.BINS
 ROBOT_ORDER = ("panda", "ur5e", "fetch")
@@ -73,7 +73,6 @@ def find_results(paths: Sequence[str] | None = None) -> list[str]:
 
 def load_records(paths: Sequence[str] | None = None, *, device: str | None = None) -> tuple[list[dict], dict]:
     """All records of the results files (deduplicated), and notes about them."""
-    from vrrt_jax.bench.runner import read_results
 
     files = find_results(paths)
     if not files:
@@ -395,7 +394,7 @@ def tab1_json(records: Sequence[dict], kind: str = "motion") -> dict:
 
 def write_plots(records: Sequence[dict], out_dir: str, *, ablation_robot: str = "ur5e") -> list[str]:
     """Success rate by bin: per robot for Tab. 1 and Tab. 2 methods, and the r / eta ablations."""
-    from vrrt_jax.viz.plots import plot_success_by_bin
+    from vrrt_jax.viz.plots import plot_success_by_bin, plot_success_curves  # matplotlib: only when plots are asked for
 
     files = []
     for kind, methods_, tag in (("motion", M.TABLE1_METHODS + M.EXTENSION_METHODS, "motion"),
@@ -406,8 +405,6 @@ def write_plots(records: Sequence[dict], out_dir: str, *, ablation_robot: str = 
             if data:
                 path = os.path.join(out_dir, f"sr_by_bin_{tag}_{robot}.png")
                 files.append(plot_success_by_bin(data, path, title=f"{paper.ROBOT_LABELS.get(robot, robot)}: {tag} SR by bin"))
-    from vrrt_jax.viz.plots import plot_success_curves
-
     for kind, methods_, ptable in (("motion", M.TABLE1_METHODS, paper.TABLE1), ("pose", M.TABLE2_METHODS, paper.TABLE2)):
         grouped = metrics.group(records, kind)
         for robot in _robots(grouped):

@@ -32,7 +32,8 @@ The stages, one module each:
 * ``distances``: the hand-written distance formulas (JAX, on arrays);
 * ``queries``: the pure functions of q (``forward``, ``pair_distances``,
   ``signed_distance``, ``is_free``, ``edge_is_free``, ``path_is_free``);
-* ``reference``: the oracle, C MuJoCo on the original meshes (``MujocoReference``).
+* ``reference``: the oracle, C MuJoCo on the original meshes (``MujocoReference``,
+  ``contact_along_path``).
 
 All functions of q are pure, jit- and vmap-able, MJX style ``fn(checker, q,
 boxes)``; the obstacle boxes are traced arrays ``(pos [n,3], half_sizes
@@ -65,6 +66,7 @@ from vrrt_jax.collision.queries import path_is_free as path_is_free
 from vrrt_jax.collision.queries import signed_distance as signed_distance
 from vrrt_jax.collision.queries import with_boxes as with_boxes
 from vrrt_jax.collision.reference import MujocoReference as MujocoReference
+from vrrt_jax.collision.reference import contact_along_path as contact_along_path
 from vrrt_jax.collision.spec import planning_spec as planning_spec
 
 __all__ = [
@@ -82,6 +84,7 @@ __all__ = [
     "candidate_self_pairs",
     "clip_slab",
     "colliding_geoms",
+    "contact_along_path",
     "containment_depth",
     "edge_is_free",
     "fit_primitives",

@@ -1,7 +1,10 @@
-"""The oracle: C MuJoCo collision on the robot's original geometry, for the pairs a checker checks.
+"""The oracle: C MuJoCo collision on the robot's original geometry.
 
-Tests and benchmarks hold the checker to it: no configuration that C MuJoCo
-finds colliding may pass as free.
+``MujocoReference`` checks the pairs a checker checks: tests and benchmarks
+hold the checker to it (no configuration that C MuJoCo finds colliding may
+pass as free). ``contact_along_path`` is the dense C MuJoCo check of a whole
+path on the robot-and-scene model, the one the benchmark dataset's goals and
+every benchmark record's ``path_free_mujoco`` rest on.
 """
 
 from __future__ import annotations
@@ -175,3 +178,27 @@ class MujocoReference:
         if any(np.any(q < lo) or np.any(q > hi) for q in ends) or min(self.distance(q) for q in ends) < 0:
             return None
         return ends[0], ends[1], length
+
+
+def contact_along_path(robot: Robot, model: mujoco.MjModel, data: mujoco.MjData, path: np.ndarray,
+                       resolution: float) -> bool:
+    """Whether C MuJoCo finds any contact (``mj_forward``, ``ncon > 0``) on ``path`` [T, d]: at every
+    waypoint and every ``resolution`` rad (largest joint change) along each straight edge.
+
+    ``model``: ``compile_scene(robot, scene)`` (the original meshes and the scene's boxes);
+    ``data``: its ``MjData`` (reused, overwritten).
+    """
+    if len(path) == 1:
+        return _has_contact(robot, model, data, path[0])
+    for a, b in zip(path[:-1], path[1:]):
+        n = max(int(np.ceil(np.max(np.abs(b - a)) / resolution)), 1)
+        for t in np.linspace(0.0, 1.0, n + 1):
+            if _has_contact(robot, model, data, a + t * (b - a)):
+                return True
+    return False
+
+
+def _has_contact(robot: Robot, model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray) -> bool:
+    data.qpos[:] = robot.qpos(q, model)
+    mujoco.mj_forward(model, data)
+    return data.ncon > 0

@@ -206,6 +206,20 @@ class Problem:
     hint: jax.Array
     has_hint: jax.Array
 
+def make_problem(q_start, lower, upper, objective, validity, hint=None, has_hint=None) -> Problem:
+    """A ``Problem`` with a float32 start [d], limits [d] and hint [d].
+
+    No ``hint``: zeros, unused. ``has_hint`` (a bool, traced or not) says whether
+    ``hint`` is used when it is given as an array that is sometimes a placeholder
+    (the benchmark's batched problems); by default, whether a hint was given.
+    """
+    q_start = jnp.asarray(q_start, jnp.float32)
+    used = jnp.asarray(hint is not None if has_hint is None else has_hint)
+    hint = jnp.zeros_like(q_start) if hint is None else jnp.asarray(hint, jnp.float32)
+    return Problem(q_start, jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), objective, validity,
+                   hint, used)
+
+
 
 class History(NamedTuple):
     """Per-iteration records [history_length] (rows past ``iterations`` are padding)."""

@@ -37,6 +37,7 @@ from vrrt_jax.camera import Camera, look_at
 from vrrt_jax.io import MAX_IMAGE_SIZE
 from vrrt_jax.kinematics import Kinematics, forward_kinematics, forward_kinematics_numpy, make_kinematics
 from vrrt_jax.render import gaussians as G
+from vrrt_jax.metrics import psnr_from_mse, traced_psnr_from_mse
 from vrrt_jax.render.gaussians import InitConfig, RobotGaussians
 from vrrt_jax.render.rasterize import RasterConfig, rasterize
 from vrrt_jax.robots import Robot
@@ -400,9 +401,9 @@ def ssim(a: jax.Array, b: jax.Array, *, window: int = 11, sigma: float = 1.5) ->
 
 
 def psnr(a, b) -> jax.Array:
-    """PSNR in dB of images in [0, 1] (inf-safe: MSE floored at 1e-10)."""
+    """PSNR in dB of images in [0, 1] (traced; capped at ``metrics.PSNR_CAP``)."""
     mse = jnp.mean(jnp.square(jnp.asarray(a, jnp.float32) - jnp.asarray(b, jnp.float32)))
-    return -10.0 * jnp.log10(jnp.maximum(mse, 1e-10))
+    return traced_psnr_from_mse(mse)
 
 
 # ---------------------------------------------------------------------------
@@ -521,7 +522,7 @@ def train_step(state: TrainState, key, kin: Kinematics, data: FitData, *, meta: 
     grads = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
     updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
-    metrics = dict(loss=loss, psnr=-10.0 * jnp.log10(jnp.maximum(mse, 1e-10)), overflow=overflow)
+    metrics = dict(loss=loss, psnr=traced_psnr_from_mse(mse), overflow=overflow)
     return TrainState(params, state.body, opt_state), metrics
 
 
@@ -766,7 +767,7 @@ def evaluate(
             for k, (i, j) in enumerate(chunk):
                 gt = r.render(qs[i], cams[j], depth=False).rgb
                 mse = float(np.mean((np.clip(rgb[k], 0.0, 1.0) - gt) ** 2))
-                per_view[i, j] = -10.0 * math.log10(max(mse, 1e-10))
+                per_view[i, j] = psnr_from_mse(mse)
                 bar.update(1)
     bar.close()
     return dict(
