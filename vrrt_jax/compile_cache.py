@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import os
 
+import jax
+
 OFF = ("off", "none", "0", "false", "no")
 
 
@@ -46,8 +48,6 @@ def enable(path: str | None) -> str | None:
         return None
     if not os.access(path, os.W_OK):
         return None
-    import jax
-
     jax.config.update("jax_compilation_cache_dir", path)
     # Cache every program that took a second or more to compile (JAX's default), of any size.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -30,6 +30,11 @@ from __future__ import annotations
 
 import os
 
+import jax
+import numpy as np
+from jax._src import distributed as _jax_distributed  # private: the coordination service's barrier and client
+from jax.experimental import multihost_utils
+
 
 # A process reaches a collective only after its own share of a batch, and shares differ (compilation,
 # iterations, a loaded machine). gloo's CPU collectives give up after 30 s, so every cross-process
@@ -43,30 +48,20 @@ def barrier(name: str, timeout_s: float = BARRIER_TIMEOUT_S) -> None:
 
     Every process must call the barriers in the same order; ``name`` is for the error message."""
     global _barriers
-    import jax
-
     if jax.process_count() == 1:
         return
-    from jax._src import distributed
-
     _barriers += 1
-    distributed.global_state.client.wait_at_barrier(f"vrrt:{_barriers}:{name}", int(timeout_s * 1000))
+    _jax_distributed.global_state.client.wait_at_barrier(f"vrrt:{_barriers}:{name}", int(timeout_s * 1000))
 
 
 def gather(tree, name: str):
     """Every process's rows of ``tree`` (sharded over the problem axis), on every process, as NumPy."""
-    import jax
-    import numpy as np
-    from jax.experimental import multihost_utils
-
     barrier(name)
     return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
 
 def broadcast_from_first(x, name: str):
     """Process 0's ``x`` (a NumPy array) on every process."""
-    from jax.experimental import multihost_utils
-
     barrier(name)
     return multihost_utils.broadcast_one_to_all(x)
 
@@ -74,8 +69,6 @@ def broadcast_from_first(x, name: str):
 def initialize(coordinator_address: str | None = None, num_processes: int | None = None,
                process_id: int | None = None, local_device_ids=None) -> None:
     """``jax.distributed.initialize`` with the CPU collectives set (idempotent)."""
-    import jax
-
     if _initialized():
         return
     try:
@@ -91,10 +84,8 @@ def initialize(coordinator_address: str | None = None, num_processes: int | None
 
 def _initialized() -> bool:
     try:
-        from jax._src import distributed
-
-        return distributed.global_state.client is not None
-    except (ImportError, AttributeError):
+        return _jax_distributed.global_state.client is not None
+    except AttributeError:
         return False
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.planning import descent
 from vrrt_jax.render.fit import heldout_poses
+from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.objective import visual_goal
 from vrrt_jax.robots import Robot
 
@@ -56,8 +57,6 @@ def gradient_trials(robot: Robot, gaussians, n_trials: int, settings: GradientTr
     reached [n] bool, rate, settings) with absolute joint errors to the true
     goal and the image loss at the final pose and at the true goal.
     """
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     kin = make_kinematics(robot)
     cam = robot.camera(settings.size)
     rng = np.random.default_rng(seed)
@@ -96,8 +95,6 @@ def joint_visibility(robot: Robot, size: int, n_poses: int = 4, delta: float = 0
     ``poses`` [n, d] (default: ``n_poses`` held-out poses): the signal an image
     loss has for each joint. Compare with a model's loss at the true goal (its
     error floor)."""
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     cam = robot.camera(size)
     poses = heldout_poses(robot, n_poses, seed=seed) if poses is None else np.asarray(poses, np.float64)
     n_poses = len(poses)

@@ -9,6 +9,8 @@ import os
 import platform
 import subprocess
 
+import jax
+
 from vrrt_jax.io import write_text_atomic
 
 
@@ -38,8 +40,6 @@ def _version(dist: str) -> str | None:
 
 
 def device_info() -> dict:
-    import jax
-
     dev = jax.devices()[0]
     info = {"platform": dev.platform, "device_kind": dev.device_kind, "n_devices": jax.device_count()}
     if dev.platform == "cpu":

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 
+from vrrt_jax.render import checkpoint
+
 MODEL_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -29,7 +31,5 @@ def shipped_path(robot_name: str) -> str:
 
 def load_shipped(robot, with_meta: bool = False):
     """The shipped ``RobotGaussians`` of ``robot`` (and its metadata if asked)."""
-    from vrrt_jax.render import checkpoint
-
     rg, meta = checkpoint.load(shipped_path(robot.name), robot)
     return (rg, meta) if with_meta else rg

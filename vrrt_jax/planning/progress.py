@@ -31,6 +31,7 @@ from typing import Callable
 
 import jax
 import numpy as np
+from tqdm import tqdm  # the text bar (not tqdm.auto): updates in place in Jupyter too, no widget packages needed
 
 _LOCK = threading.Lock()
 _SINKS: list[Callable[[int, float, int], None]] = []
@@ -86,8 +87,6 @@ class PlanBar:
     """
 
     def __init__(self, total: int, *, desc: str = "plan", file=None, disable: bool = False):
-        from tqdm import tqdm  # the text bar: also updates in place in Jupyter, no widget packages needed
-
         self.bar = tqdm(total=max(int(total), 1), desc=desc, unit="it", file=file or sys.stderr, disable=disable,
                         dynamic_ncols=True, leave=True)
         self.desc = desc

@@ -22,6 +22,7 @@ never stalls (the rule is off).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -70,8 +71,6 @@ def replay(best_loss, tolerance: float, patience: int, relative: bool = True) ->
     of a run grown with the rule off; the same arithmetic as ``update`` in
     float64 on the host (``bench.budget`` and ``tests/test_stopping.py``).
     """
-    import math
-
     ref, count = math.inf, 0
     for t, loss in enumerate(best_loss):
         loss = float(loss)

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from vrrt_jax import collision
+from vrrt_jax.scene import Scene
 
 
 @jax.tree_util.register_dataclass
@@ -37,8 +38,6 @@ class SceneValidity:
 
 def scene_validity(checker, scene, robot, clearance: float = 0.0) -> SceneValidity:
     """Validity for ``scene`` (a ``Scene`` or None for no obstacles)."""
-    from vrrt_jax.scene import Scene
-
     scene = Scene(robot.name) if scene is None else scene
     boxes = tuple(jnp.asarray(a, jnp.float32) for a in scene.arrays(checker.n_slots))
     return SceneValidity(

@@ -21,6 +21,7 @@ shapes, and NaN/Inf parameters.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -46,7 +47,7 @@ class CheckpointError(ValueError):
 
 def _vrrt_version() -> str:
     try:
-        import vrrt_jax
+        import vrrt_jax  # at call time: the package may still be importing this module
 
         return str(vrrt_jax.__version__)
     except Exception:  # pragma: no cover
@@ -66,8 +67,6 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, (np.floating,)):
         return float(x)
     if hasattr(x, "__dataclass_fields__"):
-        import dataclasses
-
         return _jsonable(dataclasses.asdict(x))
     if x is None or isinstance(x, (bool, int, float, str)):
         return x

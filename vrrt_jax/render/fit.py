@@ -32,13 +32,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from tqdm.auto import tqdm
 
 from vrrt_jax.camera import Camera, look_at
 from vrrt_jax.io import MAX_IMAGE_SIZE
 from vrrt_jax.kinematics import Kinematics, forward_kinematics, forward_kinematics_numpy, make_kinematics
-from vrrt_jax.render import gaussians as G
 from vrrt_jax.metrics import psnr_from_mse, traced_psnr_from_mse
+from vrrt_jax.render import gaussians as G
 from vrrt_jax.render.gaussians import InitConfig, RobotGaussians
+from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.rasterize import RasterConfig, rasterize
 from vrrt_jax.robots import Robot
 
@@ -278,8 +280,6 @@ def render_dataset(
     progress: bool = False,
 ) -> FitData:
     """Render every configuration ``qs[i]`` from each of ``cameras_per_pose[i]``."""
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     cams_flat = [c for cams in cameras_per_pose for c in cams]
     size = cams_flat[0].width, cams_flat[0].height
     rgb = np.zeros((len(cams_flat), size[1], size[0], 3), dtype=np.uint8)
@@ -581,10 +581,6 @@ class _NoBar:
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
         return _NoBar()
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover
-        return _NoBar()
     return tqdm(total=total, desc=desc, dynamic_ncols=True)
 
 
@@ -750,8 +746,6 @@ def evaluate(
     else:
         cams = [c if (c.width, c.height) == (size, size) else c.resized(size) for c in cameras]
     pairs = [(i, j) for i in range(len(qs)) for j in range(len(cams))]
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     per_view = np.zeros((len(qs), len(cams)))
     overflow = 0
     white = jnp.ones(3, jnp.float32)

@@ -18,8 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from vrrt_jax.camera import Camera
+from vrrt_jax.io import check_image
 from vrrt_jax.kinematics import Kinematics
-from vrrt_jax.render.gaussians import RobotGaussians, render_q
+from vrrt_jax.render.gaussians import RobotGaussians, render_q, validate
 from vrrt_jax.render.rasterize import RasterConfig
 
 def planning_raster(size: int, **overrides) -> RasterConfig:
@@ -130,10 +131,6 @@ def visual_goal(
     mask: None, or [H, W] / [V, H, W] weights in [0, 1].
     raster: rasterizer settings (default: ``planning_raster`` of the image size).
     """
-    from vrrt_jax.io import check_image
-
-    from vrrt_jax.render.gaussians import validate
-
     cams = [cameras] if isinstance(cameras, Camera) else list(cameras)
     if not cams:
         raise ValueError("cameras: expected at least one Camera")

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import os
 
+import imageio.v2 as iio2
+import imageio.v3 as iio
 import numpy as np
 
 from vrrt_jax.io import OutputError, to_uint8, write_atomic, write_image
@@ -65,8 +67,6 @@ def path_frames(robot, scene, path: np.ndarray, camera, goal_rgb: np.ndarray | N
 
 def write_animation(path: str, frames: np.ndarray, fps: int = 16) -> str:
     """Write frames [n, H, W, 3] as a GIF or MP4 (chosen by the extension)."""
-    import imageio.v3 as iio
-
     ext = os.path.splitext(path)[1].lower()
     data = to_uint8(frames)
     if ext == ".gif":
@@ -84,7 +84,7 @@ def write_animation(path: str, frames: np.ndarray, fps: int = 16) -> str:
 
 def _has_pyav() -> bool:
     try:
-        import av  # noqa: F401
+        import av  # noqa: F401  (optional: probed at call time)
 
         return True
     except ImportError:
@@ -92,8 +92,6 @@ def _has_pyav() -> bool:
 
 
 def _write_mp4_ffmpeg(tmp: str, data: np.ndarray, fps: int) -> None:
-    import imageio.v2 as iio2
-
     writer = iio2.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=1,
                              ffmpeg_log_level="error", pixelformat="yuv420p")
     try:

@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vrrt_jax.io import write_atomic  # noqa: E402
@@ -108,8 +109,6 @@ def plot_tree(t: TreeArrays, path_q: np.ndarray, out: str, *, frontier_size: int
     segments = np.stack([edges_from[1:], xy[1:]], axis=1)
 
     def draw_edges(ax):
-        from matplotlib.collections import LineCollection
-
         ax.add_collection(LineCollection(segments, colors="0.85", linewidths=0.4, zorder=0))
 
     def draw_marks(ax, path_z=3):
