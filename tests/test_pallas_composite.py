@@ -3,7 +3,7 @@
 On a CPU the kernels run in Pallas interpret mode (chosen automatically), so
 these tests check the kernels' math and their plumbing (custom_vjp, jit, vmap),
 not Triton. On a GPU machine the same tests run the Triton kernels (not done
-yet: their first GPU run stopped on an import newer JAX removed, since fixed). ``test_kernels_lower_to_triton``
+yet; benchmarks/BENCHMARKS.md, section 12). ``test_kernels_lower_to_triton``
 checks only that the kernels lower to Triton IR (the Pallas step before
 Triton's own compiler).
 """
@@ -244,7 +244,7 @@ def _pallas_grids(jaxpr):
 
 
 def test_vmap_folds_the_batch_into_the_tile_grid():
-    """A vmapped kernel (a second grid axis) crashed XLA's GPU compiler; the batch is folded into the tiles."""
+    """Under vmap the batch is folded into the tiles: no second grid axis (which XLA's GPU compiler failed on)."""
     g = random_scene(13, 20)
     cams = [make_camera(W, H, eye=e) for e in [(2.5, 0.4, 0.9), (0.3, 2.4, 1.0), (1.5, 1.5, 1.2)]]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *cams)

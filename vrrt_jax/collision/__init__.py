@@ -16,7 +16,7 @@ it. Each kind of primitive meets only what it is exact against:
   (it is not batched under a vmap over q).
 
 Not capsules against boxes: MJX's ``capsule_convex`` misses real penetrations
-(``benchmarks/BENCHMARKS.md``, "Design notes from measurements"), while its
+(``benchmarks/BENCHMARKS.md``, section 12), while its
 sphere-box and box-box agree with C MuJoCo. MJX has no cylinder-box and is far
 too slow for meshes.
 

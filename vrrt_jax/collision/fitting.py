@@ -247,10 +247,7 @@ def _spheres_for_region(V: np.ndarray, p0, p1, r: float, pad: float, spacing: fl
     about ``spacing * r`` thick along the capsule axis p0-p1 (exactly,
     ``clip_slab``), each slab in its minimal ball. Returns [(centre, radius + pad)].
 
-    A flat link end makes its slab's ball reach up to about 0.7 r beyond it
-    (3-4 cm on Fetch's arm). Grids of smaller balls per slab were tried: up to
-    4 x 4 cells took Fetch from 48 to 289 spheres for 3-4 cm -> 2-3 cm, not
-    worth it.
+    One ball per slab: finer grids cost many more spheres for little (``benchmarks/BENCHMARKS.md``, section 12).
     """
     axis = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
     L = float(np.linalg.norm(axis))

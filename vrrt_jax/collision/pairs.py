@@ -32,10 +32,7 @@ from vrrt_jax.robots import Robot
 # disable_collisions): C MuJoCo collides meshes as convex hulls, and for these
 # pairs the hulls meet although the meshes do not.
 #   fetch shoulder_lift - torso_lift: the torso mesh is concave around the
-#   shoulder; the hulls overlap in 27 % of random configurations while the
-#   meshes stay 1.1 cm apart or more (median 3.7 cm; surface samples, trimesh),
-#   and they are within 2 cm in every configuration, so any padded check
-#   reports it falsely in about half of them.
+#   shoulder (the measurements: benchmarks/BENCHMARKS.md, section 12).
 ROBOT_EXCLUDES = {
     "fetch": (("robot0:shoulder_lift_link", "robot0:torso_lift_link"),),
 }

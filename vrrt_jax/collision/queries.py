@@ -14,7 +14,7 @@ collision function, the nearest by bounding sphere) keeps the sphere-box
 work small; the pairs it skips are bounded by the farthest one it computed
 (an extra row), so the result stays conservative. ``backend="jax"`` computes
 every row for the same primitives with hand-written formulas
-(``distances``; a cross-check of MJX: both give the same distances).
+(``distances``; a cross-check of MJX, and faster on a CPU: ``benchmarks/BENCHMARKS.md``, section 12).
 
 The world-welded test against boxes uses the hull's facet normals (binned to
 3 degrees, with the exact support along each) and the box axes, not the

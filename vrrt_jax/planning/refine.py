@@ -6,12 +6,9 @@ radian from the true pose (Adam started at the true goal drifts 0.03-0.12 rad
 for the Panda at 96², 0.02-0.03 rad at 192²;
 ``benchmarks/results/model_bias_cpu.md``). The small image can also rank
 the wrong pose first: a wrist turned half a revolution differs in a few
-pixels at 96² (Panda demo seed 9 ends 0.5 rad off a goal whose 192² loss is
-2.8 times lower than its own; none of its 32 best 96² nodes is near the
-goal). ``polish_best`` therefore re-scores the tree's ``candidates``
-lowest-loss nodes on the full-size goal (it chose another node than the
-search's best in 19 of 20 Panda and Fetch demos,
-``benchmarks/results/demo_rate_cpu_*.md``), then ``refine_goal`` starts at
+pixels at 96² (the demos where it happened: ``benchmarks/BENCHMARKS.md``, section 12).
+``polish_best`` therefore re-scores the tree's ``candidates``
+lowest-loss nodes on the full-size goal, then ``refine_goal`` starts at
 the one that scores best there, runs Adam on the loss against the goal
 image at full size (limits enforced by projection) and keeps the
 lowest-loss iterate. It is
@@ -51,12 +48,8 @@ class RefineConfig:
     lowest-loss tree nodes re-scored on the full-size goal (static; 1: the
     search's best node only).
 
-    300 steps: on the same trees (CPU demo, 96² search, 192² polish), 100
-    steps left Panda seed 0 at 0.079 rad and Fetch seed 4 at 0.111 rad,
-    still descending (Fetch seed 6 moved the most a step allows, 0.2 rad);
-    300 steps brought them to 0.047 and 0.048 rad, Panda seed 1 from 0.050
-    to 0.028, for about 6 s more per polish. Adam at 5e-3 for 200 steps
-    did worse on both.
+    300 steps at 2e-3: fewer left demo polishes still descending short of the
+    goal, and a larger rate did worse (``benchmarks/BENCHMARKS.md``, section 12).
     """
 
     steps: int = 300

@@ -71,9 +71,8 @@ class PlannerConfig:
       ``jax.debug.callback``); 0, the default, compiles no callback at all.
     exploit_once: a node takes its inertial gradient step once. The step is
       deterministic (the node's cached gradient and inherited optimizer
-      state), so a second one only duplicates the first child: without this
-      rule, 150 iterations on a 7-joint test problem left 2,024 distinct
-      configurations among 4,425 nodes and 6 among the 200 of the frontier.
+      state), so a second one only duplicates the first child (without the
+      rule most of a tree and its frontier were duplicates: ``benchmarks/BENCHMARKS.md``, section 12).
       Exploiting slots then draw their parent from the frontier of nodes not
       yet exploited, and a slot whose parent was exploited already (a
       nearest-node parent, or one drawn twice in a batch) explores around it
@@ -83,8 +82,8 @@ class PlannerConfig:
       at 480² the 32 x 32 renders of 32 problems planned at once need 86 GiB,
       more than an H100 has. None, the default, picks by backend at trace
       time: 1 on the CPU, where a vmapped render runs every image to the
-      slowest one's chunk count and out of cache (one at a time was 1.6-2x
-      faster at 96²), 0 elsewhere.
+      slowest one's chunk count and out of cache (one at a time is faster:
+      ``benchmarks/BENCHMARKS.md``, section 12), 0 elsewhere.
     """
 
     capacity: int = 4096
@@ -206,6 +205,7 @@ class Problem:
     hint: jax.Array
     has_hint: jax.Array
 
+
 def make_problem(q_start, lower, upper, objective, validity, hint=None, has_hint=None) -> Problem:
     """A ``Problem`` with a float32 start [d], limits [d] and hint [d].
 
@@ -218,7 +218,6 @@ def make_problem(q_start, lower, upper, objective, validity, hint=None, has_hint
     hint = jnp.zeros_like(q_start) if hint is None else jnp.asarray(hint, jnp.float32)
     return Problem(q_start, jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), objective, validity,
                    hint, used)
-
 
 
 class History(NamedTuple):

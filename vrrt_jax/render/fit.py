@@ -83,8 +83,7 @@ class LearningRates:
 
     3DGS's ratios (small for means, larger for scales, opacity and colour) at
     about twice its values, for runs of hundreds to a few thousand steps
-    rather than 30k; measured on the CPU (UR5e, 2000 Gaussians, 500 steps:
-    34.97 dB held-out at 480^2). The degree > 0 harmonics carry the headlight
+    rather than 30k (measured: ``benchmarks/BENCHMARKS.md``, section 12). The degree > 0 harmonics carry the headlight
     shading here (not a small correction as in 3DGS), so ``sh_rest`` is a
     fifth of ``sh_dc`` instead of a twentieth.
 
@@ -135,10 +134,7 @@ class FitConfig:
         aim toward a random body of the pose and may crop the robot. Training
         at one pixel scale lets Gaussians shrink below a pixel, where the
         rasterizer's 0.3 px^2 dilation hides them, and such a model erodes
-        when rendered larger. Measured (UR5e, 2000 Gaussians, 96^2, 500
-        steps, CPU): without zoom 30.3 dB held-out at 96^2 but 24.5 dB at
-        480^2 (below the initialisation's 28.4); with focal x1..x5, 34.6 dB
-        at 480^2 (24.3 at 96^2). Cover the scales the model will be rendered
+        when rendered larger (``benchmarks/BENCHMARKS.md``, section 12). Cover the scales the model will be rendered
         at: with 256^2 training, (1, 3) spans 256^2..768^2-equivalent.
       prune_every: re-seed every this many steps (0 disables).
       prune_opacity: re-seed Gaussians whose opacity fell below this.
@@ -380,9 +376,8 @@ def ssim(a: jax.Array, b: jax.Array, *, window: int = 11, sigma: float = 1.5) ->
 
     The filters are matrix products at full float32 precision: the variances
     are differences of nearly equal filtered moments, and the TF32 products
-    that GPUs use by default made them noise of the size of C2 (the fits on
-    an H100 diverged: held-out PSNR 22 dB where the same code on a CPU
-    reached 34 dB)."""
+    that GPUs use by default made them noise of the size of C2 (a GPU fit
+    diverged: ``benchmarks/BENCHMARKS.md``, section 12)."""
     H, W = a.shape[0], a.shape[1]
     Kh = jnp.asarray(_gaussian_window_matrix(H, window, sigma))
     Kw = jnp.asarray(_gaussian_window_matrix(W, window, sigma))

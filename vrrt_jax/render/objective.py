@@ -27,19 +27,15 @@ def planning_raster(size: int, **overrides) -> RasterConfig:
     """The planner's rasterizer settings for images whose longer side is ``size`` pixels.
 
     * Only the busiest half of the tiles is composited: an arm seen by its
-      default camera covers far fewer (the shipped Panda at 240^2: under 30 %
-      of the 16-px tiles), so the image is the same and loss + gradient were
-      4.4x faster (CPU, batch of 4 at 240^2).
+      default camera covers far fewer, so the image is the same for less work.
     * The per-tile budget must hold the busiest tile's hits, and the smaller
-      the image, the more of the robot falls into one tile (a budget of 256
-      16-px tiles dropped 2,000-3,500 hits per 96^2 render and cost 3-6 dB).
-      Small tiles waste less: a pixel sees a few dozen of the Gaussians of its
-      tile, and at 96^2 the shipped robots' busiest 8-px tile holds about
-      1,400. So: up to 128 px, 4-px tiles (busiest 400-850 hits), a budget of
-      1,024 and 12 tile hits per Gaussian (about 3 used); up to 256 px, 8-px
-      tiles, 1,024 and 16; larger, 16-px tiles and 1,024. Over 64 poses per
-      robot (the start and 63 random ones) nothing was dropped at 96^2 or
-      192^2 (``benchmarks/bench_rasterizer.py --pairs``).
+      the image, the more of the robot falls into one tile. Small tiles waste
+      less: a pixel sees a few dozen of the Gaussians of its tile. So: up to
+      128 px, 4-px tiles, a budget of 1,024 and 12 tile hits per Gaussian
+      (about 3 used); up to 256 px, 8-px tiles, 1,024 and 16; larger, 16-px
+      tiles and 1,024.
+
+    The measurements behind these choices: ``benchmarks/BENCHMARKS.md``, section 12.
 
     Whatever is dropped is counted in the render's ``overflow``. ``overrides``
     replace fields (``RasterConfig``'s names).

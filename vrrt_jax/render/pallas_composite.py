@@ -34,14 +34,11 @@ What is verified: on CPU the kernels run in Pallas interpret mode (chosen
 automatically when the default backend is CPU), where tests/test_pallas_composite.py
 checks images and gradients against the XLA compositor; and the kernels lower
 to Triton IR for ``cuda`` on a CPU-only jaxlib (the Pallas->Triton-IR step,
-not Triton's PTX compiler). On an H100 (jax 0.11.2, ``benchmarks/pallas_probe.py``)
-the unbatched forward and backward kernels and the vmapped backward kernel
-compiled and matched interpret mode to 4e-6, but XLA's GPU compiler
-segfaulted on the *vmapped* forward kernel (the batch became a second grid
-axis). So neither kernel is vmapped any more: under ``jax.vmap`` the batch is
-folded into the tile axis (``_fold_batch``), one grid of ``batch * tiles``
-programs; that path has not run on a GPU yet. Their speed is unmeasured;
-``num_warps`` and ``num_stages`` below are untuned guesses.
+not Triton's PTX compiler). Neither kernel is vmapped: under ``jax.vmap`` the
+batch is folded into the tile axis (``_fold_batch``), one grid of ``batch *
+tiles`` programs, because XLA's GPU compiler failed on a vmapped forward
+kernel (what ran on an H100: ``benchmarks/BENCHMARKS.md``, section 12). That path has not run on a GPU yet. Their
+speed is unmeasured; ``num_warps`` and ``num_stages`` below are untuned guesses.
 """
 
 from __future__ import annotations

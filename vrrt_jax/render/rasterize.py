@@ -459,7 +459,7 @@ _INV_FACTORIALS = tuple(1.0 / math.factorial(k) for k in range(8))
 
 @jax.custom_jvp
 def exp_neg(x: jax.Array) -> jax.Array:
-    """exp(x) for float32 x <= 0, about 5x faster than ``jnp.exp`` on XLA's CPU backend.
+    """exp(x) for float32 x <= 0, faster than ``jnp.exp`` on XLA's CPU backend (BENCHMARKS.md, section 12).
 
     Cody-Waite reduction x = n ln 2 + r with |r| <= ln(2) / 2, a degree-7
     Taylor polynomial for e^r (remainder under 6e-9) and 2^n from the exponent
