@@ -4,6 +4,7 @@ import importlib.util
 import json
 import math
 import os
+import statistics
 
 import pytest
 
@@ -29,11 +30,21 @@ def test_breakdown_times_every_part_and_writes_results(tmp_path):
     ms = r["ms_per_iteration"]
     for name in (*bench_breakdown.COMPONENTS, "whole"):
         assert math.isfinite(ms[name]) and ms[name] > 0, (name, ms[name])
-    assert math.isclose(sum(ms[k] for k in bench_breakdown.COMPONENTS) + ms["other"], ms["whole"], rel_tol=1e-9)
+    # Each reported time is the one its raw repeats give: a part, the median of its own repeats; the whole
+    # iteration, the median plan of --iterations less the median plan of none, per iteration run.
+    raw = r["part_repeats_s"]
+    assert set(raw) == set(bench_breakdown.COMPONENTS) and all(len(v) == 2 for v in raw.values())
+    for name in bench_breakdown.COMPONENTS:
+        assert math.isclose(ms[name], 1e3 * statistics.median(raw[name]), rel_tol=1e-9), name
+    ps = r["plan_seconds"]
+    assert len(ps["repeats_n"]) == len(ps["repeats_zero"]) == 1
+    whole = 1e3 * (statistics.median(ps["repeats_n"]) - statistics.median(ps["repeats_zero"])) / r["iterations_timed"]
+    assert math.isclose(ms["whole"], whole, rel_tol=1e-9)
+    # Shares are of the whole iteration (not of the parts' sum), "other" included.
     share = r["share_percent"]
     assert set(share) == {*bench_breakdown.COMPONENTS, "other"}
-    assert math.isclose(sum(share.values()), 100.0, rel_tol=1e-9)
-    assert r["parts_overlap"] == (ms["other"] < 0)
+    for name in share:
+        assert math.isclose(share[name], 100.0 * ms[name] / ms["whole"], rel_tol=1e-9), name
 
     # the tree the parts ran on was grown by the planner: the root plus kept children of
     # the default 64 // 2 // 4 = 8 fill iterations
