@@ -19,10 +19,10 @@ import pytest
 
 from test_rasterize import enable_x64, layered_scene, make_camera, random_scene
 from vrrt_jax.render import pallas_composite
+from vrrt_jax.render.composite import composite_custom
 from vrrt_jax.render.rasterize import (
     Gaussians,
     RasterConfig,
-    _composite_custom,
     _tile_pixel_centres,
     rasterize,
 )
@@ -182,7 +182,7 @@ def test_compositor_vjp_on_feature_tables():
     counts = jnp.asarray(counts)
 
     starts = jnp.arange(T, dtype=jnp.int32) * B  # the XLA compositor reads the table as one flat list
-    out_x, vjp_x = jax.vjp(lambda f: _composite_custom(cfg, f.reshape(T * B, 10), starts, counts, pix), feats)
+    out_x, vjp_x = jax.vjp(lambda f: composite_custom(cfg, f.reshape(T * B, 10), starts, counts, pix), feats)
     out_p, vjp_p = jax.vjp(lambda f: pallas_composite.composite(pallas(cfg), f, counts, pix), feats)
     for a, b in zip(out_p, out_x):
         np.testing.assert_allclose(a, b, atol=1e-5)

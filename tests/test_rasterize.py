@@ -659,7 +659,7 @@ def test_tile_groups_change_nothing():
     bound, gives the single-loop image and gradient (to float rounding, as XLA
     may fuse the per-group programs differently); the groups partition the
     tiles with the busiest in the smallest groups."""
-    from vrrt_jax.render.rasterize import tile_group_edges
+    from vrrt_jax.render.composite import tile_group_edges
 
     assert tile_group_edges(450, 5) == [0, 29, 57, 113, 225, 450]
     assert tile_group_edges(3, 5) == [0, 1, 2, 3]
@@ -692,7 +692,7 @@ def test_tile_groups_change_nothing():
 
 def test_fast_exponential_is_accurate():
     """``exp_neg`` (the compositor's exp for x <= 0) against float64 NumPy, and its derivative."""
-    from vrrt_jax.render.rasterize import exp_neg
+    from vrrt_jax.render.composite import exp_neg
 
     x = np.concatenate([-np.geomspace(1e-8, 87.0, 200_001), [0.0, -1e-30]]).astype(np.float32)
     got = np.asarray(jax.jit(exp_neg)(jnp.asarray(x)), np.float64)

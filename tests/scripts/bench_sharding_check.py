@@ -120,6 +120,8 @@ def solve_all(devices: str, n: int, batch: int) -> dict:
             res = executor.fetch(fn(shared_d, executor.shard(chunk, batch), params))
             rows.append(jax.tree.map(lambda x: x[: min(batch, n - start)], res))
         for field in rows[0]._fields:
+            if getattr(rows[0], field) is None:  # (refinement: no polish in these methods)
+                continue
             out[f"{kind}/{field}"] = np.concatenate([np.asarray(getattr(r, field)) for r in rows])
     out["n_devices"] = np.asarray(executor.n_devices)
     out["n_processes"] = np.asarray(jax.process_count())

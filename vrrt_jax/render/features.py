@@ -1,4 +1,4 @@
-"""The per-Gaussian feature row both compositors read (``rasterize``'s XLA loop and the Pallas kernels).
+"""The per-Gaussian feature row both compositors read (the XLA loop, ``composite``, and the Pallas kernels).
 
 ``rasterize.prepare_tiles`` gathers one row of ``NUM_FEATURES`` float32 values per (tile, Gaussian)
 hit, in this order: the projected centre (px), the conic (inverse 2D covariance a, b, c:

@@ -1,7 +1,7 @@
 """Per-tile compositing as Pallas kernels (``RasterConfig(compositor="pallas")``).
 
-The same math as ``rasterize``'s XLA compositor (``_forward_chunk`` /
-``_backward_chunk`` under ``_composite_custom``), written for the Pallas GPU
+The same math as the XLA compositor (``composite``: ``_forward_chunk`` /
+``_backward_chunk`` under ``composite_custom``), written for the Pallas GPU
 (Triton) backend so that nothing per pixel and per Gaussian reaches HBM:
 
 * Forward: one program per tile (its ``tile_size**2`` pixels are the vector
@@ -151,7 +151,7 @@ def _tile_spec(*block):
 
 
 def _gaussian_alpha(config, feats_ref, j, px, py):
-    """Per-pixel terms of Gaussian slot ``j`` (as ``rasterize._chunk_alpha``)."""
+    """Per-pixel terms of Gaussian slot ``j`` (as ``composite._chunk_alpha``)."""
     dx = feats_ref[MEAN_X, j] - px
     dy = feats_ref[MEAN_Y, j] - py
     ca, cb, cc = feats_ref[CONIC_A, j], feats_ref[CONIC_B, j], feats_ref[CONIC_C, j]
@@ -333,7 +333,7 @@ def _backward(config, feats_t, counts, pix_t, trans, stop, g_rgb_t, g_depth, g_t
 
 
 # ---------------------------------------------------------------------------
-# The compositor (rasterize's ``_composite_custom`` signature).
+# The compositor (``composite.composite_custom``'s signature).
 
 
 def _prepare(config, feats, counts, pix):
