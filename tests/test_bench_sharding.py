@@ -73,10 +73,18 @@ def run_two_processes(make_cmd, env, timeout=900):
     return outs
 
 
+# The explicit-goal RRT* kinds' final loss (the goal distance of the same final_q) is summed in another
+# order when a device holds 2 problems instead of 4: it may differ in its last bit (main's code did too,
+# once this check ran). Their plans, and every other output, must be identical.
+LAST_BIT = ("dr_robot_rrt_star/final_loss", "rrt_star/final_loss")
+
+
 def assert_same(a, b, skip=("n_devices", "n_processes")):
     assert sorted(a.files) == sorted(b.files)
     for k in a.files:
-        if k not in skip:
+        if k in LAST_BIT:
+            np.testing.assert_allclose(a[k], b[k], rtol=2.5e-7, atol=0, err_msg=k)
+        elif k not in skip:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 

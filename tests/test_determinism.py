@@ -64,7 +64,7 @@ def test_visual_plan_through_the_api_is_deterministic():
 
 
 def test_seeded_host_side_steps_are_deterministic():
-    from vrrt_jax import collision as C
+    from vrrt_jax.collision.fitting import _fit_primitives
     from vrrt_jax.render import gaussians as G
     from vrrt_jax.scene import generate_scene
 
@@ -75,7 +75,7 @@ def test_seeded_host_side_steps_are_deterministic():
     assert same(a, b) and not same(a, c)
     # Primitive fitting (bypassing its cache) and the random configurations.
     args = (0.005, 0.0025, 3, 0.8, 64, 0.12)
-    assert C._fit_primitives(robot, *args) == C._fit_primitives(robot, *args)
+    assert _fit_primitives(robot, *args) == _fit_primitives(robot, *args)
     np.testing.assert_array_equal(robot.random_q(np.random.default_rng(9), 4), robot.random_q(np.random.default_rng(9), 4))
 
 

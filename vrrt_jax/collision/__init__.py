@@ -48,7 +48,6 @@ from vrrt_jax.collision.fitting import Capsule as Capsule
 from vrrt_jax.collision.fitting import PlaneSet as PlaneSet
 from vrrt_jax.collision.fitting import Primitives as Primitives
 from vrrt_jax.collision.fitting import Sphere as Sphere
-from vrrt_jax.collision.fitting import _fit_primitives as _fit_primitives  # uncached (tests/test_determinism.py)
 from vrrt_jax.collision.fitting import containment_depth as containment_depth
 from vrrt_jax.collision.fitting import fit_primitives as fit_primitives
 from vrrt_jax.collision.geometry import CollisionError as CollisionError
