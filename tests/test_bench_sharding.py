@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SCRIPT = os.path.join(HERE, "bench_sharding_check.py")
+SCRIPTS = os.path.join(HERE, "scripts")  # helper scripts the tests start as subprocesses
+SCRIPT = os.path.join(SCRIPTS, "bench_sharding_check.py")
 
 
 def env_with_devices(n: int) -> dict:
@@ -72,10 +73,18 @@ def run_two_processes(make_cmd, env, timeout=900):
     return outs
 
 
+# The explicit-goal RRT* kinds' final loss (the goal distance of the same final_q) is summed in another
+# order when a device holds 2 problems instead of 4: it may differ in its last bit (main's code did too,
+# once this check ran). Their plans, and every other output, must be identical.
+LAST_BIT = ("dr_robot_rrt_star/final_loss", "rrt_star/final_loss")
+
+
 def assert_same(a, b, skip=("n_devices", "n_processes")):
     assert sorted(a.files) == sorted(b.files)
     for k in a.files:
-        if k not in skip:
+        if k in LAST_BIT:
+            np.testing.assert_allclose(a[k], b[k], rtol=2.5e-7, atol=0, err_msg=k)
+        elif k not in skip:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
@@ -114,14 +123,14 @@ def test_two_processes_with_jax_distributed_match_one_device(reference, tmp_path
 def test_a_process_that_comes_late_still_joins_the_gather():
     # gloo gives up making its context after 30 s: without the barrier in front, process 0 fails
     # ("Gloo context initialization failed", as CI saw when the processes' shares took unequal times)
-    outs = run_two_processes(lambda i, addr: [sys.executable, os.path.join(HERE, "distributed_barrier_check.py"),
+    outs = run_two_processes(lambda i, addr: [sys.executable, os.path.join(SCRIPTS, "distributed_barrier_check.py"),
                                               "--coordinator", addr, "--process-id", str(i), "--lag", "35"],
                              env_with_devices(1), timeout=300)
     assert [o.strip() for o, _ in outs] == ["0,1", "0,1"]
 
 
 def test_devices_argument_errors():
-    from vrrt_jax.bench.runner import parse_devices
+    from vrrt_jax.bench.executor import parse_devices
 
     assert parse_devices("all", 4) == 4 and parse_devices("2", 4) == 2
     with pytest.raises(ValueError, match="--devices: asked for 5"):

@@ -3,7 +3,7 @@
 On a CPU the kernels run in Pallas interpret mode (chosen automatically), so
 these tests check the kernels' math and their plumbing (custom_vjp, jit, vmap),
 not Triton. On a GPU machine the same tests run the Triton kernels (not done
-yet: their first GPU run stopped on an import newer JAX removed, since fixed). ``test_kernels_lower_to_triton``
+yet; benchmarks/BENCHMARKS.md, section 12). ``test_kernels_lower_to_triton``
 checks only that the kernels lower to Triton IR (the Pallas step before
 Triton's own compiler).
 """
@@ -19,10 +19,10 @@ import pytest
 
 from test_rasterize import enable_x64, layered_scene, make_camera, random_scene
 from vrrt_jax.render import pallas_composite
+from vrrt_jax.render.composite import composite_custom
 from vrrt_jax.render.rasterize import (
     Gaussians,
     RasterConfig,
-    _composite_custom,
     _tile_pixel_centres,
     rasterize,
 )
@@ -182,7 +182,7 @@ def test_compositor_vjp_on_feature_tables():
     counts = jnp.asarray(counts)
 
     starts = jnp.arange(T, dtype=jnp.int32) * B  # the XLA compositor reads the table as one flat list
-    out_x, vjp_x = jax.vjp(lambda f: _composite_custom(cfg, f.reshape(T * B, 10), starts, counts, pix), feats)
+    out_x, vjp_x = jax.vjp(lambda f: composite_custom(cfg, f.reshape(T * B, 10), starts, counts, pix), feats)
     out_p, vjp_p = jax.vjp(lambda f: pallas_composite.composite(pallas(cfg), f, counts, pix), feats)
     for a, b in zip(out_p, out_x):
         np.testing.assert_allclose(a, b, atol=1e-5)
@@ -244,7 +244,7 @@ def _pallas_grids(jaxpr):
 
 
 def test_vmap_folds_the_batch_into_the_tile_grid():
-    """A vmapped kernel (a second grid axis) crashed XLA's GPU compiler; the batch is folded into the tiles."""
+    """Under vmap the batch is folded into the tiles: no second grid axis (which XLA's GPU compiler failed on)."""
     g = random_scene(13, 20)
     cams = [make_camera(W, H, eye=e) for e in [(2.5, 0.4, 0.9), (0.3, 2.4, 1.0), (1.5, 1.5, 1.2)]]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *cams)

@@ -6,12 +6,9 @@ radian from the true pose (Adam started at the true goal drifts 0.03-0.12 rad
 for the Panda at 96², 0.02-0.03 rad at 192²;
 ``benchmarks/results/model_bias_cpu.md``). The small image can also rank
 the wrong pose first: a wrist turned half a revolution differs in a few
-pixels at 96² (Panda demo seed 9 ends 0.5 rad off a goal whose 192² loss is
-2.8 times lower than its own; none of its 32 best 96² nodes is near the
-goal). ``polish_best`` therefore re-scores the tree's ``candidates``
-lowest-loss nodes on the full-size goal (it chose another node than the
-search's best in 19 of 20 Panda and Fetch demos,
-``benchmarks/results/demo_rate_cpu_*.md``), then ``refine_goal`` starts at
+pixels at 96² (the demos where it happened: ``benchmarks/BENCHMARKS.md``, section 12).
+``polish_best`` therefore re-scores the tree's ``candidates``
+lowest-loss nodes on the full-size goal, then ``refine_goal`` starts at
 the one that scores best there, runs Adam on the loss against the goal
 image at full size (limits enforced by projection) and keeps the
 lowest-loss iterate. It is
@@ -35,8 +32,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
+from vrrt_jax.planning import descent
 from vrrt_jax.planning.rrt_star import segment_free
 from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.tree import Tree
@@ -51,12 +48,8 @@ class RefineConfig:
     lowest-loss tree nodes re-scored on the full-size goal (static; 1: the
     search's best node only).
 
-    300 steps: on the same trees (CPU demo, 96² search, 192² polish), 100
-    steps left Panda seed 0 at 0.079 rad and Fetch seed 4 at 0.111 rad,
-    still descending (Fetch seed 6 moved the most a step allows, 0.2 rad);
-    300 steps brought them to 0.047 and 0.048 rad, Panda seed 1 from 0.050
-    to 0.028, for about 6 s more per polish. Adam at 5e-3 for 200 steps
-    did worse on both.
+    300 steps at 2e-3: fewer left demo polishes still descending short of the
+    goal, and a larger rate did worse (``benchmarks/BENCHMARKS.md``, section 12).
     """
 
     steps: int = 300
@@ -109,24 +102,9 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Pol
 
     Pure and jit-able with ``config`` static.
     """
-    opt = optax.adam(config.learning_rate)
-    lower, upper = validity.lower, validity.upper
-
-    def step(carry, _):
-        q, state, best_q, best_loss = carry
-        loss, grad = objective.value_and_grad(q)
-        better = loss < best_loss
-        best_q = jnp.where(better, q, best_q)
-        best_loss = jnp.where(better, loss, best_loss)
-        updates, state = opt.update(grad, state, q)
-        q = jnp.clip(optax.apply_updates(q, updates), lower, upper)
-        return (q, state, best_q, best_loss), None
-
-    loss0 = objective.value(q0)
-    (q, _, best_q, best_loss), _ = jax.lax.scan(step, (q0, opt.init(q0), q0, loss0), None, length=config.steps)
-    last_loss = objective.value(q)
-    best_q = jnp.where(last_loss < best_loss, q, best_q)
-    best_loss = jnp.minimum(last_loss, best_loss)
+    run = descent.descend(objective.value_and_grad, objective.value, descent.adam(config.learning_rate), q0,
+                          validity.lower, validity.upper, config.steps)
+    loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
     free = segment_free(validity.node_free, q0, best_q, config.n_edge_points, config.edge_resolution)
     accepted = finite & (best_loss < loss0) & free

@@ -32,12 +32,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from tqdm.auto import tqdm
 
 from vrrt_jax.camera import Camera, look_at
 from vrrt_jax.io import MAX_IMAGE_SIZE
 from vrrt_jax.kinematics import Kinematics, forward_kinematics, forward_kinematics_numpy, make_kinematics
+from vrrt_jax.metrics import psnr_from_mse, traced_psnr_from_mse
 from vrrt_jax.render import gaussians as G
 from vrrt_jax.render.gaussians import InitConfig, RobotGaussians
+from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.rasterize import RasterConfig, rasterize
 from vrrt_jax.robots import Robot
 
@@ -80,8 +83,7 @@ class LearningRates:
 
     3DGS's ratios (small for means, larger for scales, opacity and colour) at
     about twice its values, for runs of hundreds to a few thousand steps
-    rather than 30k; measured on the CPU (UR5e, 2000 Gaussians, 500 steps:
-    34.97 dB held-out at 480^2). The degree > 0 harmonics carry the headlight
+    rather than 30k (measured: ``benchmarks/BENCHMARKS.md``, section 12). The degree > 0 harmonics carry the headlight
     shading here (not a small correction as in 3DGS), so ``sh_rest`` is a
     fifth of ``sh_dc`` instead of a twentieth.
 
@@ -132,10 +134,7 @@ class FitConfig:
         aim toward a random body of the pose and may crop the robot. Training
         at one pixel scale lets Gaussians shrink below a pixel, where the
         rasterizer's 0.3 px^2 dilation hides them, and such a model erodes
-        when rendered larger. Measured (UR5e, 2000 Gaussians, 96^2, 500
-        steps, CPU): without zoom 30.3 dB held-out at 96^2 but 24.5 dB at
-        480^2 (below the initialisation's 28.4); with focal x1..x5, 34.6 dB
-        at 480^2 (24.3 at 96^2). Cover the scales the model will be rendered
+        when rendered larger (``benchmarks/BENCHMARKS.md``, section 12). Cover the scales the model will be rendered
         at: with 256^2 training, (1, 3) spans 256^2..768^2-equivalent.
       prune_every: re-seed every this many steps (0 disables).
       prune_opacity: re-seed Gaussians whose opacity fell below this.
@@ -277,8 +276,6 @@ def render_dataset(
     progress: bool = False,
 ) -> FitData:
     """Render every configuration ``qs[i]`` from each of ``cameras_per_pose[i]``."""
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     cams_flat = [c for cams in cameras_per_pose for c in cams]
     size = cams_flat[0].width, cams_flat[0].height
     rgb = np.zeros((len(cams_flat), size[1], size[0], 3), dtype=np.uint8)
@@ -379,9 +376,8 @@ def ssim(a: jax.Array, b: jax.Array, *, window: int = 11, sigma: float = 1.5) ->
 
     The filters are matrix products at full float32 precision: the variances
     are differences of nearly equal filtered moments, and the TF32 products
-    that GPUs use by default made them noise of the size of C2 (the fits on
-    an H100 diverged: held-out PSNR 22 dB where the same code on a CPU
-    reached 34 dB)."""
+    that GPUs use by default made them noise of the size of C2 (a GPU fit
+    diverged: ``benchmarks/BENCHMARKS.md``, section 12)."""
     H, W = a.shape[0], a.shape[1]
     Kh = jnp.asarray(_gaussian_window_matrix(H, window, sigma))
     Kw = jnp.asarray(_gaussian_window_matrix(W, window, sigma))
@@ -400,9 +396,9 @@ def ssim(a: jax.Array, b: jax.Array, *, window: int = 11, sigma: float = 1.5) ->
 
 
 def psnr(a, b) -> jax.Array:
-    """PSNR in dB of images in [0, 1] (inf-safe: MSE floored at 1e-10)."""
+    """PSNR in dB of images in [0, 1] (traced; capped at ``metrics.PSNR_CAP``)."""
     mse = jnp.mean(jnp.square(jnp.asarray(a, jnp.float32) - jnp.asarray(b, jnp.float32)))
-    return -10.0 * jnp.log10(jnp.maximum(mse, 1e-10))
+    return traced_psnr_from_mse(mse)
 
 
 # ---------------------------------------------------------------------------
@@ -521,7 +517,7 @@ def train_step(state: TrainState, key, kin: Kinematics, data: FitData, *, meta: 
     grads = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
     updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
-    metrics = dict(loss=loss, psnr=-10.0 * jnp.log10(jnp.maximum(mse, 1e-10)), overflow=overflow)
+    metrics = dict(loss=loss, psnr=traced_psnr_from_mse(mse), overflow=overflow)
     return TrainState(params, state.body, opt_state), metrics
 
 
@@ -579,10 +575,6 @@ class _NoBar:
 
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
-        return _NoBar()
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover
         return _NoBar()
     return tqdm(total=total, desc=desc, dynamic_ncols=True)
 
@@ -749,8 +741,6 @@ def evaluate(
     else:
         cams = [c if (c.width, c.height) == (size, size) else c.resized(size) for c in cameras]
     pairs = [(i, j) for i in range(len(qs)) for j in range(len(cams))]
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
     per_view = np.zeros((len(qs), len(cams)))
     overflow = 0
     white = jnp.ones(3, jnp.float32)
@@ -766,7 +756,7 @@ def evaluate(
             for k, (i, j) in enumerate(chunk):
                 gt = r.render(qs[i], cams[j], depth=False).rgb
                 mse = float(np.mean((np.clip(rgb[k], 0.0, 1.0) - gt) ** 2))
-                per_view[i, j] = -10.0 * math.log10(max(mse, 1e-10))
+                per_view[i, j] = psnr_from_mse(mse)
                 bar.update(1)
     bar.close()
     return dict(

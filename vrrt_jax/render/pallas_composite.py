@@ -1,7 +1,7 @@
 """Per-tile compositing as Pallas kernels (``RasterConfig(compositor="pallas")``).
 
-The same math as ``rasterize``'s XLA compositor (``_forward_chunk`` /
-``_backward_chunk`` under ``_composite_custom``), written for the Pallas GPU
+The same math as the XLA compositor (``composite``: ``_forward_chunk`` /
+``_backward_chunk`` under ``composite_custom``), written for the Pallas GPU
 (Triton) backend so that nothing per pixel and per Gaussian reaches HBM:
 
 * Forward: one program per tile (its ``tile_size**2`` pixels are the vector
@@ -34,14 +34,11 @@ What is verified: on CPU the kernels run in Pallas interpret mode (chosen
 automatically when the default backend is CPU), where tests/test_pallas_composite.py
 checks images and gradients against the XLA compositor; and the kernels lower
 to Triton IR for ``cuda`` on a CPU-only jaxlib (the Pallas->Triton-IR step,
-not Triton's PTX compiler). On an H100 (jax 0.11.2, ``benchmarks/pallas_probe.py``)
-the unbatched forward and backward kernels and the vmapped backward kernel
-compiled and matched interpret mode to 4e-6, but XLA's GPU compiler
-segfaulted on the *vmapped* forward kernel (the batch became a second grid
-axis). So neither kernel is vmapped any more: under ``jax.vmap`` the batch is
-folded into the tile axis (``_fold_batch``), one grid of ``batch * tiles``
-programs; that path has not run on a GPU yet. Their speed is unmeasured;
-``num_warps`` and ``num_stages`` below are untuned guesses.
+not Triton's PTX compiler). Neither kernel is vmapped: under ``jax.vmap`` the
+batch is folded into the tile axis (``_fold_batch``), one grid of ``batch *
+tiles`` programs, because XLA's GPU compiler failed on a vmapped forward
+kernel (what ran on an H100: ``benchmarks/BENCHMARKS.md``, section 12). That path has not run on a GPU yet. Their
+speed is unmeasured; ``num_warps`` and ``num_stages`` below are untuned guesses.
 """
 
 from __future__ import annotations
@@ -61,11 +58,19 @@ try:  # Triton compiler parameters (renamed in jax 0.7.0).
 except (ImportError, AttributeError):  # pragma: no cover - jax without the Triton backend
     _TritonParams = None
 
-from vrrt_jax.render.rasterize import _CA, _CB, _CC, _COLOR, _DEPTH, _MX, _MY, _OPACITY
-
-# Feature rows of the gathered table (rasterize.py's layout).
-_R, _G, _B = range(_COLOR.start, _COLOR.stop)
-_NUM_FEATURES = _DEPTH + 1
+from vrrt_jax.render.features import (
+    BLUE,
+    CONIC_A,
+    CONIC_B,
+    CONIC_C,
+    DEPTH,
+    GREEN,
+    MEAN_X,
+    MEAN_Y,
+    NUM_FEATURES,
+    OPACITY,
+    RED,
+)
 
 # 4 warps = 128 threads for a 16x16 tile (2 pixels a thread). Untuned.
 NUM_WARPS = 4
@@ -84,8 +89,8 @@ def _is_pow2(n: int) -> bool:
 def _check(config, feats, pix):
     T, budget, F = feats.shape
     P = pix.shape[1]
-    if F != _NUM_FEATURES:
-        raise ValueError(f"pallas compositor: expected {_NUM_FEATURES} features per Gaussian, got {F}")
+    if F != NUM_FEATURES:
+        raise ValueError(f"pallas compositor: expected {NUM_FEATURES} features per Gaussian, got {F}")
     if not (_is_pow2(P) and _is_pow2(config.chunk_size)):
         raise ValueError(f"pallas compositor: tile pixels ({P}) and chunk_size ({config.chunk_size}) must be powers of two")
     for name, x in (("features", feats), ("pixel centres", pix)):
@@ -146,13 +151,13 @@ def _tile_spec(*block):
 
 
 def _gaussian_alpha(config, feats_ref, j, px, py):
-    """Per-pixel terms of Gaussian slot ``j`` (as ``rasterize._chunk_alpha``)."""
-    dx = feats_ref[_MX, j] - px
-    dy = feats_ref[_MY, j] - py
-    ca, cb, cc = feats_ref[_CA, j], feats_ref[_CB, j], feats_ref[_CC, j]
+    """Per-pixel terms of Gaussian slot ``j`` (as ``composite._chunk_alpha``)."""
+    dx = feats_ref[MEAN_X, j] - px
+    dy = feats_ref[MEAN_Y, j] - py
+    ca, cb, cc = feats_ref[CONIC_A, j], feats_ref[CONIC_B, j], feats_ref[CONIC_C, j]
     sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
     vis = jnp.exp(-jnp.maximum(sigma, 0.0))
-    raw = feats_ref[_OPACITY, j] * vis
+    raw = feats_ref[OPACITY, j] * vis
     alpha = jnp.minimum(raw, config.max_alpha)
     ok = (sigma >= 0.0) & (alpha >= config.min_alpha)
     return dx, dy, ca, cb, cc, vis, raw, alpha, ok
@@ -183,10 +188,10 @@ def _forward_kernel(config, feats_ref, count_ref, pix_ref, rgb_ref, depth_ref, t
             T * (1.0 - a),
             done | stops,
             jnp.where(stops, j, stop),
-            r + w * feats_ref[_R, j],
-            g + w * feats_ref[_G, j],
-            b + w * feats_ref[_B, j],
-            d + w * feats_ref[_DEPTH, j],
+            r + w * feats_ref[RED, j],
+            g + w * feats_ref[GREEN, j],
+            b + w * feats_ref[BLUE, j],
+            d + w * feats_ref[DEPTH, j],
         )
 
     def chunk(state):
@@ -275,7 +280,7 @@ def _backward_kernel(
             one_minus = 1.0 - alpha
             T = T_after / one_minus  # >= T_final > min_transmittance: safe
             w = alpha * T
-            cr, cg, cb_, z = feats_ref[_R, j], feats_ref[_G, j], feats_ref[_B, j], feats_ref[_DEPTH, j]
+            cr, cg, cb_, z = feats_ref[RED, j], feats_ref[GREEN, j], feats_ref[BLUE, j], feats_ref[DEPTH, j]
             q = g_r * cr + g_g * cg + g_b * cb_ + g_d * z
             g_alpha = T * q - R_after / one_minus
             g_raw = jnp.where(keep & (raw < config.max_alpha), g_alpha, 0.0)
@@ -328,7 +333,7 @@ def _backward(config, feats_t, counts, pix_t, trans, stop, g_rgb_t, g_depth, g_t
 
 
 # ---------------------------------------------------------------------------
-# The compositor (rasterize's ``_composite_custom`` signature).
+# The compositor (``composite.composite_custom``'s signature).
 
 
 def _prepare(config, feats, counts, pix):
