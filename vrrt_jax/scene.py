@@ -31,7 +31,7 @@ PARKED_HALF_SIZE = 1e-3
 OBSTACLE_RGBA = (0.85, 0.45, 0.2, 1.0)
 
 # Edge-length ranges (m) from the supplement, per robot.
-EDGE_RANGE = {"panda": (0.03, 0.20), "ur5e": (0.03, 0.20), "fetch": (0.05, 0.70)}
+EDGE_RANGE = {"panda": (0.03, 0.20), "ur5e": (0.03, 0.20), "ur5e_robotiq": (0.03, 0.20), "fetch": (0.05, 0.70)}
 
 
 class SceneError(ValueError):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 
-from vrrt_jax.robots.builtin import fetch, panda, ur5e
+from vrrt_jax.robots.builtin import fetch, panda, ur5e, ur5e_robotiq
 from vrrt_jax.robots.mjcf import from_mjcf
 from vrrt_jax.robots.robot import (
     COLLISION_GROUP,
@@ -14,7 +14,7 @@ from vrrt_jax.robots.robot import (
     RobotError,
 )
 
-_REGISTRY = {"panda": panda, "ur5e": ur5e, "fetch": fetch}
+_REGISTRY = {"panda": panda, "ur5e": ur5e, "fetch": fetch, "ur5e_robotiq": ur5e_robotiq}
 ROBOT_NAMES = tuple(_REGISTRY)
 
 
@@ -40,4 +40,5 @@ __all__ = [
     "get_robot",
     "panda",
     "ur5e",
+    "ur5e_robotiq",
 ]
