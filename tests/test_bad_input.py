@@ -195,10 +195,12 @@ def test_check_q_wrong_types(robot):
     [
         ([{"center": ["a", 0, 0], "half_sizes": [0.1, 0.1, 0.1]}], 0, r"Box.center: expected 3 finite numbers"),
         ([{"center": [0, 0, 0], "half_sizes": [0.1, 0.1, 0.1], "quat": [0, 0, 0, 0]}], 0, r"quat must not be zero"),
-        ([{"center": [0, 0, 0], "half_sizes": [0.1, 0.1, 0.1], "colour": 1}], 0, r"invalid scene"),
+        ([{"center": [0, 0, 0], "half_sizes": [0.1, 0.1, 0.1], "colour": 1}], 0,
+         r"invalid scene: boxes\[0\]: unknown field 'colour' \(known: center, half_sizes, quat\)"),
         ([{"center": [0, 0, 0], "half_sizes": [0.0, 0.1, 0.1]}], 0, r"positive"),
         ([{"center": [0, 0, float("inf")], "half_sizes": [0.1, 0.1, 0.1]}], 0, r"finite"),
-        ([[0, 0, 0]], 0, r"invalid scene"),
+        ([[0, 0, 0]], 0, r"invalid scene: boxes\[0\]: expected an object"),
+        ([{"center": [0, 0, 0]}], 0, r"invalid scene: boxes\[0\]: missing 'half_sizes' \(known: center, half_sizes, quat\)"),
         (5, 0, r"boxes: expected a list"),
         ([], "abc", r"seed: expected an integer"),
     ],
@@ -208,6 +210,21 @@ def test_bad_scene_json(tmp_path, boxes, seed, match):
     path.write_text(json.dumps({"format": "vrrt-scene", "version": 1, "robot": "panda", "seed": seed, "boxes": boxes}))
     with pytest.raises(SceneError, match=match):
         Scene.load(str(path))
+
+
+def test_scene_unknown_top_level_fields_are_refused_like_unknown_box_fields(tmp_path):
+    path = tmp_path / "s.json"
+    good = {"format": "vrrt-scene", "version": 1, "robot": "panda", "seed": 0, "boxes": []}
+    for extra in ({"obstacles": []}, {"Boxes": [{"center": [0, 0, 1], "half_sizes": [0.1, 0.1, 0.1]}]}):
+        path.write_text(json.dumps({**good, **extra}))
+        with pytest.raises(SceneError, match=rf"invalid scene: unknown field '{next(iter(extra))}' \(known: format, "
+                                             r"version, robot, seed, boxes\)"):
+            Scene.load(str(path))
+    path.write_text(json.dumps({k: v for k, v in good.items() if k != "robot"}))
+    with pytest.raises(SceneError, match=r"invalid scene: missing 'robot'"):
+        Scene.load(str(path))
+    path.write_text(json.dumps(good))
+    assert Scene.load(str(path)) == Scene("panda", (), seed=0)
 
 
 def test_scene_json_not_an_object_and_unreadable(tmp_path):
@@ -269,11 +286,13 @@ def test_look_at_bad_arguments(args, kwargs, match):
 
 def test_camera_json_and_resize_errors():
     good = look_at((1, 0, 0), (0, 0, 0), width=SIZE, height=SIZE).to_json()
-    for drop in ("fx", "T_cam_world", "width"):
+    for drop in ("fx", "width"):
         with pytest.raises(ValueError, match=rf"camera JSON: missing '{drop}'"):
             Camera.from_json({k: v for k, v in good.items() if k != drop})
-    with pytest.raises(ValueError, match=r"T_cam_world: expected a 4x4"):
-        Camera.from_json({**good, "T_cam_world": [[1, 0, 0], [0, 1, 0]]})
+    with pytest.raises(ValueError, match=r"camera JSON: give the pose once"):
+        Camera.from_json({k: v for k, v in good.items() if k != "T_base_cam"})
+    with pytest.raises(ValueError, match=r"T_base_cam: expected a 4x4"):
+        Camera.from_json({**good, "T_base_cam": [[1, 0, 0], [0, 1, 0]]})
     with pytest.raises(ValueError, match=r"fx: expected a finite number > 0"):
         Camera.from_json({**good, "fx": -1.0})
     with pytest.raises(ValueError, match=r"width: expected an integer >= 1"):
@@ -283,6 +302,72 @@ def test_camera_json_and_resize_errors():
     with pytest.raises(ValueError, match=r"width: expected an integer >= 1"):
         look_at((1, 0, 0), (0, 0, 0)).resized(0)
     assert Camera.from_json(good).to_json() == good
+
+
+I4 = np.eye(4).tolist()
+K_GOOD = [[20.0, 0.0, 8.0], [0.0, 20.0, 8.0], [0.0, 0.0, 1.0]]
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"fx": float("nan")}, r"fx: expected a finite number > 0, got nan"),
+        ({"fy": 0.0}, r"fy: expected a finite number > 0, got 0.0"),
+        ({"fx": "20"}, r"fx: expected a finite number > 0"),
+        ({"cx": float("inf")}, r"cx: expected a finite number"),
+        ({"cy": None}, r"cy: expected a finite number"),
+        ({"width": 2.5}, r"width: expected an integer >= 1"),
+        ({"height": 5000}, r"height: 5000 pixels is larger than 4096"),
+        ({"fov": 45}, r"camera JSON: unknown field 'fov' \(known: "),
+        ({"format": "vrrt-scene"}, r"camera JSON: format 'vrrt-scene' is not 'vrrt-camera'"),
+        ({"version": 2}, r"camera JSON: version 2 is not supported"),
+        ({"K": K_GOOD}, r"give either K or fx, fy, cx, cy, not both"),
+        ({"distortion": [0.1, 0, 0, 0, 0]}, r"distortion: lens distortion is not modelled; undistort"),
+        ({"distortion": "none"}, r"distortion: expected finite numbers"),
+        ({"T_base_cam": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]}, r"T_base_cam: the last row must be"),
+        ({"T_base_cam": (np.eye(4) * [1, 1, 2, 1]).tolist()}, r"T_base_cam: .* not a rotation"),
+        ({"T_base_cam": np.diag([1.0, 1.0, -1.0, 1.0]).tolist()}, r"T_base_cam: .* not a rotation .*determinant"),
+        ({"T_base_cam": [[1, 0, 0, float("nan")]] + I4[1:]}, r"T_base_cam: expected finite numbers"),
+        ({"T_base_cam": [[1, 0, 0], [0, 1]]}, r"T_base_cam: expected finite numbers"),
+        ({"T_cam_base": I4}, r"give the pose once, as T_base_cam .*\(got T_base_cam, T_cam_base\)"),
+        ({"up": [0, 1, 0]}, r"up goes with eye and target"),
+    ],
+)
+def test_camera_file_bad_fields(change, match):
+    good = dict(width=SIZE, height=SIZE, fx=20.0, fy=20.0, cx=8.0, cy=8.0, T_base_cam=I4)
+    with pytest.raises(cam_mod.CameraError, match=match):
+        Camera.from_json({**good, **change})
+
+
+@pytest.mark.parametrize(
+    "d, match",
+    [
+        ({"K": [[20.0, 0.0, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 1.0]]}, r"K\[1\]\[1\] \(fy\): .* singular"),
+        ({"K": [[20.0, 1.0, 8.0], [0.0, 20.0, 8.0], [0.0, 0.0, 1.0]]}, r"K: expected \[\[fx, 0, cx\].*no skew"),
+        ({"K": [[20.0, 0.0], [0.0, 20.0]]}, r"K: expected a 3x3 camera matrix"),
+        ({"K": [[-20.0, 0.0, 8.0], [0.0, 20.0, 8.0], [0.0, 0.0, 1.0]]}, r"K\[0\]\[0\] \(fx\): expected a focal"),
+        ({"K": K_GOOD, "eye": [1, 0, 0]}, r"missing 'target' \(eye and target go together\)"),
+        ({"K": K_GOOD, "eye": [1, 0, 0], "target": [1, 0, 0]}, r"eye .* and target .* must differ"),
+        ({"K": K_GOOD, "eye": [0, 0, 1], "target": [0, 0, 0]}, r"up .* is parallel to the viewing direction"),
+        ({"K": K_GOOD, "eye": [0, 0], "target": [0, 0, 0]}, r"eye: expected 3 finite numbers"),
+        ({"fx": 20.0, "T_base_cam": I4}, r"camera JSON: missing 'fy' \(give fx, fy, cx, cy or K\)"),
+    ],
+)
+def test_camera_file_bad_intrinsics_and_look_at(d, match):
+    with pytest.raises(cam_mod.CameraError, match=match):
+        Camera.from_json({"width": SIZE, "height": SIZE, **d})
+
+
+def test_camera_file_unreadable(tmp_path):
+    path = tmp_path / "c.json"
+    path.write_text("{not json")
+    with pytest.raises(cam_mod.CameraError, match=r"camera file .*c.json' is not valid JSON"):
+        Camera.load(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(cam_mod.CameraError, match=r"camera file .*c.json': camera JSON: expected an object"):
+        Camera.load(path)
+    with pytest.raises(cam_mod.CameraError, match=r"cannot read camera file .*missing.json"):
+        Camera.load(tmp_path / "missing.json")
 
 
 # ============================================================================ MuJoCo renderer
@@ -590,6 +675,121 @@ def test_cli_plan_errors(capsys, tmp_path, files):
     cli_error(capsys, tmp_path, ["plan", "--robot", "ur5e", *goal, "--out", os.path.join(files["a_file"], "o"),
                                  "--quiet"], r"--out: .*cannot be created|--out: .*does not exist")
     assert open(files["a_file"]).read() == "x"
+
+
+@pytest.fixture(scope="module")
+def view_files(tmp_path_factory):
+    """Camera files and the images of views (never written to by the tests)."""
+    d = tmp_path_factory.mktemp("views")
+    robot = get_robot("ur5e")
+    paths = {}
+    for name, (w, h) in {"cam.json": (SIZE, SIZE), "cam_wide.json": (2 * SIZE, SIZE)}.items():
+        look_at((1.2, -1.0, 0.9), (0.0, 0.0, 0.3), width=w, height=h).save(d / name, robot.T_world_base)
+        paths[name] = d / name
+    grey = np.zeros((SIZE, SIZE), np.uint8)
+    grey[4:12, 4:12] = 255
+    colour = np.zeros((SIZE, SIZE, 3), np.uint8)
+    colour[4:12, 4:12] = (255, 0, 0)
+    for name, img in {"wide.png": np.full((SIZE, 2 * SIZE, 3), 200, np.uint8), "mask.png": grey,
+                      "mask_rgb_grey.png": np.repeat(grey[..., None], 3, -1), "mask_colour.png": colour,
+                      "mask_big.png": np.zeros((2 * SIZE, 2 * SIZE), np.uint8), "mask_empty.png": 0 * grey,
+                      "bg_big.png": np.zeros((2 * SIZE, 2 * SIZE, 3), np.uint8)}.items():
+        iio.imwrite(d / name, img)
+        paths[name] = d / name
+    bad = {"bad_json.json": "{", "bad_fx.json": json.dumps({"width": SIZE, "height": SIZE, "fx": 0, "fy": 20, "cx": 8,
+                                                             "cy": 8, "T_base_cam": np.eye(4).tolist()}),
+           "bad_nan.json": '{"width": 16, "height": 16, "fx": NaN, "fy": 20, "cx": 8, "cy": 8, "eye": [1, 0, 0], '
+                           '"target": [0, 0, 0]}',
+           "bad_field.json": json.dumps({"width": SIZE, "height": SIZE, "K": [[20, 0, 8], [0, 20, 8], [0, 0, 1]],
+                                         "eye": [1, 0, 0], "target": [0, 0, 0], "pose": "somewhere"})}
+    for name, text in bad.items():
+        (d / name).write_text(text)
+        paths[name] = d / name
+    return {k: str(v) for k, v in paths.items()}
+
+
+def test_cli_camera_files_bad_input(capsys, tmp_path, files, view_files):
+    """Malformed, non-finite or singular camera files, and images whose size is not their camera's,
+    in ``vrrt render`` and ``vrrt plan``."""
+    render = ["render", "--robot", "ur5e", "--out", tmp_path / "x.png"]
+    cli_error(capsys, tmp_path, [*render, "--camera", view_files["bad_json.json"]], r"--camera: camera file .* not valid JSON")
+    cli_error(capsys, tmp_path, [*render, "--camera", view_files["bad_fx.json"]], r"--camera: .*fx: expected a finite number > 0, got 0")
+    cli_error(capsys, tmp_path, [*render, "--camera", view_files["bad_nan.json"]], r"--camera: .*fx: expected a finite number > 0, got nan")
+    cli_error(capsys, tmp_path, [*render, "--camera", view_files["bad_field.json"]], r"--camera: .*unknown field 'pose'")
+    cli_error(capsys, tmp_path, [*render, "--camera", tmp_path / "none.json"], r"--camera: cannot read camera file")
+    cli_error(capsys, tmp_path, [*render, "--camera", view_files["cam.json"], "--size", 32], r"give --size or --camera, not both")
+    cli_error(capsys, tmp_path, [*render, "--renderer", "gaussians", "--floor"], r"--floor: the Gaussian renderer draws the robot only")
+    cli_error(capsys, tmp_path, [*render, "--mask-out", tmp_path / "m.jpg"], r"masks are written as .png")
+    (tmp_path / "dir.png").mkdir()
+    cli_error(capsys, tmp_path, [*render, "--mask-out", tmp_path / "dir.png"], r"--mask-out: cannot write .* it is a folder")
+    plan = ["plan", "--robot", "ur5e", "--out", tmp_path / "out", "--quiet", "--capacity", 64, "--batch", 4,
+            "--iterations", 2]
+    cli_error(capsys, tmp_path, [*plan, "--goal-image", files["goal.png"], "--camera", view_files["bad_fx.json"]],
+              r"--camera: .*fx: expected")
+    cli_error(capsys, tmp_path, [*plan, "--goal-image", files["goal.png"], "--camera", view_files["cam_wide.json"]],
+              r"--goal-image: .*goal.png' is 16x16 \(WxH\) but its camera .*cam_wide.json' is 32x16")
+    cli_error(capsys, tmp_path, [*plan, "--goal-image", view_files["wide.png"], "--camera", view_files["cam.json"]],
+              r"--goal-image: .*wide.png' is 32x16 \(WxH\) but its camera .* is 16x16")
+    cli_error(capsys, tmp_path, [*plan, "--goal-image", view_files["wide.png"]],
+              r"--goal-image: the default camera is square; got 32x16 \(give the image's --camera file\)")
+
+
+def test_cli_plan_views_masks_backgrounds_bad_input(capsys, tmp_path, files, view_files):
+    """Counts of cameras, masks and backgrounds that do not match the goal images, masks of the wrong
+    size or not grey, backgrounds of the wrong size, and an --out folder that holds something else."""
+    out = tmp_path / "out"
+    plan = ["plan", "--robot", "ur5e", "--out", out, "--quiet", "--capacity", 64, "--batch", 4, "--iterations", 2]
+    goal, cam = ["--goal-image", files["goal.png"]], ["--camera", view_files["cam.json"]]
+    cli_error(capsys, tmp_path, [*plan, *goal, *goal, *cam], r"--camera: 2 --goal-image but 1 --camera; give one --camera per")
+    cli_error(capsys, tmp_path, [*plan, *goal, *cam, *cam], r"--camera: 1 --goal-image but 2 --camera")
+    cli_error(capsys, tmp_path, [*plan, *goal, *goal], r"--camera: 2 --goal-image need one --camera each")
+    cli_error(capsys, tmp_path, [*plan, *goal, *cam, "--goal-image", view_files["wide.png"], "--camera",
+                                 view_files["cam_wide.json"]], r"--goal-image: all views must share one image size")
+    two = [*goal, *cam, *goal, *cam]
+    cli_error(capsys, tmp_path, [*plan, *two, "--mask", view_files["mask.png"]], r"--mask: 2 --goal-image but 1 --mask")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--mask", view_files["mask_colour.png"]],
+              r"--mask: .*mask_colour.png' is a colour image; a mask must be grey")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--mask", view_files["mask_big.png"]],
+              r"--mask: expected 16x16 pixels \(HxW\), got 32x32")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--mask", view_files["mask_empty.png"]], r"--mask: .* selects no pixel")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--mask", tmp_path / "nomask.png"], r"--mask: file .* does not exist")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--background", view_files["bg_big.png"]],
+              r"--background: expected 16x16 pixels \(HxW\), got 32x32")
+    cli_error(capsys, tmp_path, [*plan, *two, "--background", files["goal.png"]], r"--background: 2 --goal-image but 1")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--background", files["goal.png"], "--background-color", "1,1,1"],
+              r"give --background or --background-color, not both")
+    for colour in ("1,1", "a,b,c", "0,0,nan"):
+        cli_error(capsys, tmp_path, [*plan, *goal, "--background-color", colour],
+                  r"--background-color: expected 3 comma-separated")
+    cli_error(capsys, tmp_path, [*plan, *goal, "--background-color", "0,128,255"],
+              r"--background-color: expected R,G,B in \[0, 1\]")
+    cli_error(capsys, tmp_path, [*plan, "--goal-image", view_files["wide.png"], "--camera", view_files["cam_wide.json"],
+                                 "--search-size", 8], r"--search-size must divide the goal image size 32 by a whole "
+                                                      r"factor that also divides its other side 16")
+    # An --out folder with other files in it (and no earlier plan) is refused; with an earlier plan it is taken.
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    cli_error(capsys, tmp_path, [*plan, *goal], r"--out: .*out' is not empty and holds no earlier plan")
+    (out / "result.json").write_text(json.dumps({"robot": "ur5e", "final_q": [0] * 6, "files": {}}))
+    from vrrt_jax.cli import check_out_dir
+
+    check_out_dir(str(out), plan=True)
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_cli_camera_command_errors(capsys, tmp_path):
+    base = ["camera", "--robot", "ur5e", "--quiet"]
+    out = ["--out", tmp_path / "c.json"]
+    cli_error(capsys, tmp_path, [*base, "--out", tmp_path / "c.txt"], r"--out: camera files are .json files")
+    cli_error(capsys, tmp_path, [*base, "--eye", "1,2", *out], r"--eye: expected 3 comma-separated")
+    cli_error(capsys, tmp_path, [*base, "--target", "0,0,inf", *out], r"--target: expected 3 comma-separated finite")
+    cli_error(capsys, tmp_path, [*base, "--eye", "0,0,0.3", "--target", "0,0,0.3", *out], r"--eye/--target/--up: .*must differ")
+    cli_error(capsys, tmp_path, [*base, "--eye", "0,0,2", "--target", "0,0,0", *out], r"--eye/--target/--up: .*parallel")
+    cli_error(capsys, tmp_path, [*base, "--width", 0, *out], r"--width: expected an integer in \[8, 4096\]")
+    cli_error(capsys, tmp_path, [*base, "--height", 5000, *out], r"--height: expected an integer in \[8, 4096\]")
+    cli_error(capsys, tmp_path, [*base, "--fovy", 180, *out], r"--fovy: expected degrees in \(0, 180\)")
+    cli_error(capsys, tmp_path, [*base, "--fx", 0, *out], r"^vrrt: error: --fx: expected a finite number > 0")
+    cli_error(capsys, tmp_path, [*base, "--cy", "nan", *out], r"^vrrt: error: --cy: expected a finite number")
 
 
 def test_cli_demo_scene_plot_errors(capsys, tmp_path, files):

@@ -21,7 +21,7 @@ def run_cli(*args):
 def test_robots_lists_all(capsys):
     assert main(["robots", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert [r["name"] for r in rows] == ["panda", "ur5e", "fetch"]
+    assert [r["name"] for r in rows] == ["panda", "ur5e", "fetch", "ur5e_robotiq"]
     assert all(len(r["lower"]) == r["dof"] for r in rows)
     assert "gymnasium-robotics" in rows[0]["source"]
 
@@ -41,7 +41,7 @@ def test_render_and_scene(tmp_path, capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["render", "--robot", "kuka", "--out", "x.png"], "known robots: panda, ur5e, fetch"),
+        (["render", "--robot", "kuka", "--out", "x.png"], "known robots: panda, ur5e, fetch, ur5e_robotiq"),
         (["render", "--robot", "ur5e", "--q", "1,2", "--out", "x.png"], "6 planning joints"),
         (["render", "--robot", "ur5e", "--q", "1,2,3,4,5,nan", "--out", "x.png"], "NaN"),
         (["render", "--robot", "ur5e", "--q", "1,a,3", "--out", "x.png"], "comma-separated"),

@@ -67,3 +67,22 @@ def test_headlight_follows_the_camera(tmp_path):
     assert np.abs(a - b).max() < 0.02
     # The lit centre of the disc is brighter than its rim.
     assert a[24, 24].sum() > a[24, 6:18].sum(axis=-1).min() + 0.1
+
+
+def test_ten_thousand_boxes_still_draw_the_robot():
+    """MuJoCo's default visual buffer holds 10,000 geoms and silently drops the rest: a scene of
+    10,000 boxes (world geoms, added first) used to leave the robot out of the image. The renderer
+    sizes the buffer to the model."""
+    from vrrt_jax.scene import Box, Scene
+    from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions
+
+    robot = get_robot("ur5e")
+    rng = np.random.default_rng(0)
+    far = tuple(Box(tuple(rng.uniform(-1, 1, 3) + [0.0, 0.0, -5.0]), (0.01, 0.01, 0.01)) for _ in range(10_000))
+    cam = robot.camera(48)
+    with MujocoRenderer(robot, width=48, height=48) as r:
+        alone = r.render(robot.q_start, cam, depth=False)
+    with MujocoRenderer(robot, Scene("ur5e", far), width=48, height=48) as r:
+        crowded = r.render(robot.q_start, cam, RenderOptions(show_obstacles=True), depth=False)
+    assert alone.mask.sum() > 20
+    np.testing.assert_array_equal(crowded.mask, alone.mask)

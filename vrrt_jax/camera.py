@@ -17,11 +17,16 @@ the pose are traced, so a sweep over camera poses does not recompile.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+MAX_SIZE = 4096  # px, the largest image side (as ``vrrt_jax.io`` reads images)
 
 # MuJoCo cameras look along -z with y up; OpenCV looks along +z with y down.
 _R_MJCAM_CVCAM = np.diag([1.0, -1.0, -1.0])
@@ -99,42 +104,183 @@ class Camera:
             height=int(height),
         )
 
-    def to_json(self) -> dict:
+    def to_json(self, T_world_base=None) -> dict:
+        """The camera as a camera file's JSON object (``CAMERA_FORMAT``).
+
+        The pose is written as ``T_base_cam``: the camera's pose in the
+        frame ``T_world_base`` [4, 4] (the robot's base frame; default: the
+        world frame), camera axes OpenCV's.
+        """
+        T_world_cam = np.linalg.inv(np.asarray(self.T_cam_world, dtype=float))
+        T_base_world = np.eye(4) if T_world_base is None else np.linalg.inv(np.asarray(T_world_base, dtype=float))
         return dict(
-            fx=float(self.fx),
-            fy=float(self.fy),
-            cx=float(self.cx),
-            cy=float(self.cy),
-            T_cam_world=np.asarray(self.T_cam_world, dtype=float).tolist(),
+            format=CAMERA_FORMAT,
+            version=CAMERA_VERSION,
             width=self.width,
             height=self.height,
+            # float32 values: 7 decimals keep all they hold and drop the noise of the conversion
+            fx=round(float(self.fx), 7),
+            fy=round(float(self.fy), 7),
+            cx=round(float(self.cx), 7),
+            cy=round(float(self.cy), 7),
+            T_base_cam=(np.round(T_base_world @ T_world_cam, 7) + 0.0).tolist(),
         )
 
     @staticmethod
-    def from_json(d: dict) -> "Camera":
-        """The camera ``to_json`` wrote; ``ValueError`` naming the field for bad input."""
+    def from_json(d: dict, T_world_base=None) -> "Camera":
+        """The camera of a camera file's JSON object; ``CameraError`` naming the field for bad input.
+
+        Intrinsics: ``fx, fy, cx, cy`` (pixels) or OpenCV's camera matrix
+        ``K`` [3, 3] (no skew), with ``width`` and ``height``; an optional
+        ``distortion`` must be all zeros (undistort the image first). Pose,
+        in the frame ``T_world_base`` (default: the world), one of:
+        ``T_base_cam`` (the camera's pose, 4x4), ``T_cam_base`` (its
+        inverse, OpenCV's extrinsics), or ``eye``, ``target`` (and ``up``,
+        default +z) in metres. ``format`` and ``version``, if given, must be
+        this module's. Unknown fields are refused.
+        """
         if not isinstance(d, dict):
-            raise ValueError(f"camera JSON: expected an object, got {type(d).__name__}")
-        for k in ("fx", "fy", "cx", "cy", "T_cam_world", "width", "height"):
+            raise CameraError(f"camera JSON: expected an object, got {type(d).__name__}")
+        unknown = sorted(set(d) - _CAMERA_FIELDS)
+        if unknown:
+            raise CameraError(f"camera JSON: unknown field {unknown[0]!r} (known: {', '.join(sorted(_CAMERA_FIELDS))})")
+        if d.get("format", CAMERA_FORMAT) != CAMERA_FORMAT:
+            raise CameraError(f"camera JSON: format {d['format']!r} is not {CAMERA_FORMAT!r}")
+        if d.get("version", CAMERA_VERSION) != CAMERA_VERSION:
+            raise CameraError(f"camera JSON: version {d['version']!r} is not supported (expected {CAMERA_VERSION})")
+        for k in ("width", "height"):
             if k not in d:
-                raise ValueError(f"camera JSON: missing {k!r}")
-        fx, fy = _positive("fx", d["fx"]), _positive("fy", d["fy"])
-        cx, cy = _finite("cx", d["cx"]), _finite("cy", d["cy"])
-        try:
-            T = np.asarray(d["T_cam_world"], dtype=float)
-        except (TypeError, ValueError):
-            T = np.zeros(0)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError(f"T_cam_world: expected a 4x4 matrix of finite numbers, got shape {T.shape}")
+                raise CameraError(f"camera JSON: missing {k!r}")
+        width = _check_size("width", _integral(d["width"]), CameraError)
+        height = _check_size("height", _integral(d["height"]), CameraError)
+        fx, fy, cx, cy = _intrinsics(d)
+        if "distortion" in d:
+            dist = _numbers("distortion", d["distortion"])
+            if dist.ndim != 1 or np.any(dist != 0):
+                raise CameraError("distortion: lens distortion is not modelled; undistort the image (OpenCV's "
+                                  "cv2.undistort) and give zeros or leave the field out")
+        T_cam_base = _pose(d)
+        T_base_world = np.eye(4) if T_world_base is None else np.linalg.inv(np.asarray(T_world_base, dtype=float))
         return Camera(
             fx=jnp.float32(fx),
             fy=jnp.float32(fy),
             cx=jnp.float32(cx),
             cy=jnp.float32(cy),
-            T_cam_world=jnp.asarray(T, dtype=jnp.float32),
-            width=_check_size("width", _integral(d["width"])),
-            height=_check_size("height", _integral(d["height"])),
+            T_cam_world=jnp.asarray(T_cam_base @ T_base_world, dtype=jnp.float32),
+            width=width,
+            height=height,
         )
+
+    def save(self, path, T_world_base=None) -> None:
+        """Write a camera file (JSON, atomically); ``T_world_base`` as in ``to_json``."""
+        from vrrt_jax.io import write_text_atomic
+
+        text = json.dumps(self.to_json(T_world_base), indent=2)
+        # one matrix row a line
+        text = re.sub(r"\[\s+([^\[\]]+?)\s+\]", lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]",
+                      text)
+        write_text_atomic(os.fspath(path), text + "\n")
+
+    @staticmethod
+    def load(path, T_world_base=None) -> "Camera":
+        """Read a camera file; ``CameraError`` (naming the file) if it cannot be read or is invalid."""
+        path = os.fspath(path)
+        try:
+            with open(path) as f:
+                d = json.load(f)
+        except OSError as e:
+            raise CameraError(f"cannot read camera file {path!r}: {e.strerror}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise CameraError(f"camera file {path!r} is not valid JSON: {e}") from None
+        try:
+            return Camera.from_json(d, T_world_base)
+        except CameraError as e:
+            raise CameraError(f"camera file {path!r}: {e}") from None
+
+
+CAMERA_FORMAT = "vrrt-camera"
+CAMERA_VERSION = 1
+_CAMERA_FIELDS = frozenset({"format", "version", "width", "height", "fx", "fy", "cx", "cy", "K", "distortion",
+                            "T_base_cam", "T_cam_base", "eye", "target", "up"})
+ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| of a pose's rotation (files store rounded numbers)
+
+
+class CameraError(ValueError):
+    """A camera file or camera value is invalid."""
+
+
+def _numbers(name: str, v) -> np.ndarray:
+    """``v`` as a float array; ``CameraError`` if it is not all finite numbers."""
+    ok = not isinstance(v, (str, bytes, bool, dict))
+    try:
+        a = np.asarray(v, dtype=float) if ok else None
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.size == 0 or not np.all(np.isfinite(a)):
+        raise CameraError(f"{name}: expected finite numbers, got {v!r}")
+    return a
+
+
+def _intrinsics(d: dict) -> tuple[float, float, float, float]:
+    """fx, fy, cx, cy from ``fx, fy, cx, cy`` or ``K``; both or neither refused."""
+    named = [k for k in ("fx", "fy", "cx", "cy") if k in d]
+    if "K" in d and named:
+        raise CameraError(f"camera JSON: give either K or fx, fy, cx, cy, not both (got K and {', '.join(named)})")
+    if "K" in d:
+        K = _numbers("K", d["K"])
+        if K.shape != (3, 3):
+            raise CameraError(f"K: expected a 3x3 camera matrix, got shape {K.shape}")
+        if K[0, 1] != 0 or K[1, 0] != 0 or np.any(K[2] != (0.0, 0.0, 1.0)):
+            raise CameraError(f"K: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew), got {K.tolist()}")
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        for name, v in (("K[0][0] (fx)", fx), ("K[1][1] (fy)", fy)):
+            if not v > 0:
+                raise CameraError(f"{name}: expected a focal length > 0 (pixels), got {v!r}; the matrix is singular"
+                                  if v == 0 else f"{name}: expected a focal length > 0 (pixels), got {v!r}")
+        return float(fx), float(fy), float(cx), float(cy)
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in d]
+    if missing:
+        raise CameraError(f"camera JSON: missing {missing[0]!r} (give fx, fy, cx, cy or K)")
+    fx = _finite("fx", d["fx"], positive=True, error=CameraError)
+    fy = _finite("fy", d["fy"], positive=True, error=CameraError)
+    return fx, fy, _finite("cx", d["cx"], error=CameraError), _finite("cy", d["cy"], error=CameraError)
+
+
+def _rigid(name: str, v) -> np.ndarray:
+    """A 4x4 rigid transform, its rotation made exactly orthonormal; ``CameraError`` otherwise."""
+    T = _numbers(name, v)
+    if T.shape != (4, 4):
+        raise CameraError(f"{name}: expected a 4x4 matrix of finite numbers, got shape {T.shape}")
+    if np.max(np.abs(T[3] - (0.0, 0.0, 0.0, 1.0))) > 1e-9:
+        raise CameraError(f"{name}: the last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    if np.max(np.abs(R.T @ R - np.eye(3))) > ROTATION_TOLERANCE or np.linalg.det(R) <= 0:
+        raise CameraError(f"{name}: the upper-left 3x3 block is not a rotation (orthonormal, determinant +1)")
+    U, _, Vt = np.linalg.svd(R)
+    out = T.copy()
+    out[:3, :3] = U @ Vt
+    return out
+
+
+def _pose(d: dict) -> np.ndarray:
+    """T_cam_base [4, 4] from exactly one of the pose forms."""
+    forms = [k for k in ("T_base_cam", "T_cam_base") if k in d] + (["eye/target"] if "eye" in d or "target" in d else [])
+    if len(forms) != 1:
+        raise CameraError("camera JSON: give the pose once, as T_base_cam (the camera's pose in the robot's base "
+                          "frame), T_cam_base, or eye and target" + (f" (got {', '.join(forms)})" if forms else ""))
+    if "up" in d and forms[0] != "eye/target":
+        raise CameraError("camera JSON: up goes with eye and target")
+    if forms[0] == "T_base_cam":
+        return np.linalg.inv(_rigid("T_base_cam", d["T_base_cam"]))
+    if forms[0] == "T_cam_base":
+        return _rigid("T_cam_base", d["T_cam_base"])
+    for k in ("eye", "target"):
+        if k not in d:
+            raise CameraError(f"camera JSON: missing {k!r} (eye and target go together)")
+    try:
+        return look_at_T(d["eye"], d["target"], d.get("up", (0.0, 0.0, 1.0)))
+    except ValueError as e:
+        raise CameraError(str(e)) from None
 
 
 def _integral(v):
@@ -142,9 +288,11 @@ def _integral(v):
     return int(v) if isinstance(v, float) and v.is_integer() else v
 
 
-def _check_size(name: str, v) -> int:
+def _check_size(name: str, v, error=ValueError) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"{name}: expected an integer >= 1 (pixels), got {v!r}")
+        raise error(f"{name}: expected an integer >= 1 (pixels), got {v!r}")
+    if v > MAX_SIZE:
+        raise error(f"{name}: {v} pixels is larger than {MAX_SIZE}")
     return int(v)
 
 
@@ -158,13 +306,13 @@ def _three(name: str, v) -> np.ndarray:
     return a
 
 
-def _finite(name: str, v, *, positive: bool = False) -> float:
+def _finite(name: str, v, *, positive: bool = False, error=ValueError) -> float:
     try:
         x = float(v) if not isinstance(v, (str, bool)) else float("nan")
     except (TypeError, ValueError):
         x = float("nan")
     if not math.isfinite(x) or (positive and x <= 0):
-        raise ValueError(f"{name}: expected a finite number{' > 0' if positive else ''}, got {v!r}")
+        raise error(f"{name}: expected a finite number{' > 0' if positive else ''}, got {v!r}")
     return x
 
 
@@ -206,18 +354,7 @@ def look_at(
         fovy_ok = False
     if not fovy_ok:
         raise ValueError(f"fovy_deg: expected a number in (0, 180) degrees, got {fovy_deg!r}")
-    forward = target - eye
-    if not np.all(np.isfinite(forward)) or np.linalg.norm(forward) < 1e-9:
-        raise ValueError(f"look_at: eye {eye} and target {target} must differ and be finite")
-    z = forward / np.linalg.norm(forward)
-    x = np.cross(z, up)  # right = forward x up (y points down)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError(f"look_at: up {up} is parallel to the viewing direction")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R_world_cam = np.stack([x, y, z], axis=1)
-    R_cam_world = R_world_cam.T
-    T = _T_from_R_t(R_cam_world, -R_cam_world @ eye)
+    T = look_at_T(eye, target, up)
     fx, fy, cx, cy = _centred_intrinsics(fovy_deg, width, height)
     return Camera(
         fx=jnp.float32(fx),
@@ -228,6 +365,22 @@ def look_at(
         width=int(width),
         height=int(height),
     )
+
+
+def look_at_T(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """T_cam_world [4, 4] (OpenCV axes) of a camera at ``eye`` looking at ``target``, ``up`` upward in the image."""
+    eye, target, up = _three("eye", eye), _three("target", target), _three("up", up)
+    forward = target - eye
+    if np.linalg.norm(forward) < 1e-9:
+        raise ValueError(f"look_at: eye {eye} and target {target} must differ and be finite")
+    z = forward / np.linalg.norm(forward)
+    x = np.cross(z, up)  # right = forward x up (y points down)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError(f"look_at: up {up} is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R_cam_world = np.stack([x, y, z], axis=1).T
+    return _T_from_R_t(R_cam_world, -R_cam_world @ eye)
 
 
 def scale_camera(camera: Camera, factor: float) -> Camera:

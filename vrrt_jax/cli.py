@@ -14,11 +14,12 @@ import sys
 import numpy as np
 
 import vrrt_jax  # noqa: F401  (chooses the GL backend)
+from vrrt_jax.camera import Camera, CameraError
 from vrrt_jax.io import OutputError, write_image
 from vrrt_jax.robots import ROBOT_NAMES, RobotError, get_robot
 from vrrt_jax.scene import Scene, SceneError, generate_scene
 
-USER_ERRORS = (RobotError, SceneError, OutputError, ValueError, FileNotFoundError, PermissionError)
+USER_ERRORS = (RobotError, SceneError, CameraError, OutputError, ValueError, FileNotFoundError, PermissionError)
 
 
 class CliError(Exception):
@@ -50,13 +51,33 @@ def load_scene(path: str | None, robot) -> Scene | None:
     return scene
 
 
-def check_out_dir(path: str, flag: str = "--out") -> None:
-    """Fail before any work if the output folder ``path`` cannot be made or written."""
+def holds_plan(path: str) -> bool:
+    """Whether the folder ``path`` holds the result.json of an earlier ``vrrt plan`` or ``vrrt demo``."""
+    import os
+
+    try:
+        with open(os.path.join(path, "result.json")) as f:
+            d = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and {"final_q", "files", "robot"} <= set(d)
+
+
+def check_out_dir(path: str, flag: str = "--out", *, plan: bool = False) -> None:
+    """Fail before any work if the output folder ``path`` cannot be made or written.
+
+    plan: the folder takes a plan's outputs: it must be missing, empty, or
+    hold an earlier plan (whose files are replaced); any other folder's files
+    would be mixed with the plan's.
+    """
     import os
 
     path = os.path.abspath(path)
     if os.path.exists(path) and not os.path.isdir(path):
         raise CliError(f"{flag}: {path!r} is a file, not a folder")
+    if plan and os.path.isdir(path) and os.listdir(path) and not holds_plan(path):
+        raise CliError(f"{flag}: {path!r} is not empty and holds no earlier plan (no result.json of vrrt plan); "
+                       "choose a new or empty folder")
     parent = path
     while not os.path.exists(parent):
         parent = os.path.dirname(parent)
@@ -81,6 +102,25 @@ def configuration(args, robot) -> np.ndarray:
     if args.random_q:
         return robot.random_q(np.random.default_rng(args.seed))
     return robot.q_start.copy()
+
+
+def parse_numbers(text: str, flag: str, n: int) -> list[float]:
+    """``n`` comma-separated finite numbers."""
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise CliError(f"{flag}: expected {n} comma-separated numbers, got {text!r}") from None
+    if len(values) != n or not all(np.isfinite(values)):
+        raise CliError(f"{flag}: expected {n} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def load_camera(path: str, robot, flag: str = "--camera") -> Camera:
+    """A camera file (its pose in ``robot``'s base frame) as a world-frame ``Camera``."""
+    try:
+        return Camera.load(path, robot.T_world_base)
+    except CameraError as e:
+        raise CliError(f"{flag}: {e}") from None
 
 
 # ----------------------------------------------------------------- commands
@@ -112,24 +152,75 @@ def cmd_robots(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from vrrt_jax.io import check_image_path, write_mask
     from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions
 
     robot = get_robot(args.robot)
-    if not 8 <= args.size <= 4096:
-        raise CliError(f"--size must be in [8, 4096], got {args.size}")
+    if args.camera is not None and args.size is not None:
+        raise CliError("give --size or --camera, not both (the camera file sets the image size)")
+    size = 480 if args.size is None else args.size
+    if not 8 <= size <= 4096:
+        raise CliError(f"--size must be in [8, 4096], got {size}")
     q = configuration(args, robot)
     scene = load_scene(args.scene, robot)
-    camera = robot.camera(args.size)
+    camera = robot.camera(size) if args.camera is None else load_camera(args.camera, robot)
+    check_image_path(args.out)
+    if args.mask_out is not None:
+        check_image_path(args.mask_out, mask=True, name="--mask-out")
     if args.renderer == "mujoco":
-        with MujocoRenderer(robot, scene, width=args.size, height=args.size) as r:
-            rgb = r.render(q, camera, RenderOptions(show_obstacles=scene is not None), depth=False).rgb
+        with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
+            frame = r.render(q, camera, RenderOptions(show_obstacles=scene is not None, show_floor=args.floor),
+                             depth=False)
+        rgb = frame.rgb
     else:
-        if scene is not None:
-            raise CliError("--scene: the Gaussian renderer draws the robot only; drop --scene or use --renderer mujoco")
+        for flag, given in (("--scene", scene is not None), ("--floor", args.floor), ("--mask-out", args.mask_out)):
+            if given:
+                raise CliError(f"{flag}: the Gaussian renderer draws the robot only; drop {flag} or use --renderer mujoco")
         rgb = render_gaussians(robot, q, camera, args.model)
     write_image(args.out, rgb)
+    if args.mask_out is not None:
+        write_mask(args.mask_out, frame.mask)
     if not args.quiet:
-        print(f"wrote {args.out}  ({args.renderer}, {robot.name}, q = {np.array2string(q, precision=4)})")
+        print(f"wrote {args.out}{' and ' + args.mask_out if args.mask_out else ''}  ({args.renderer}, {robot.name}, "
+              f"{camera.width}x{camera.height}, q = {np.array2string(q, precision=4)})")
+    return 0
+
+
+def cmd_camera(args) -> int:
+    """Write a camera file: the robot's default camera, moved or resized by the flags."""
+    from vrrt_jax.io import _check_writable
+
+    robot = get_robot(args.robot)
+    _check_writable(args.out, name="--out")
+    if not args.out.endswith(".json"):
+        raise CliError(f"--out: camera files are .json files, got {args.out!r}")
+    T_base_world = np.linalg.inv(robot.T_world_base)
+    to_base = lambda p: (T_base_world[:3, :3] @ np.asarray(p, float) + T_base_world[:3, 3]).tolist()
+    eye = parse_numbers(args.eye, "--eye", 3) if args.eye else to_base(robot.camera_eye)
+    target = parse_numbers(args.target, "--target", 3) if args.target else to_base(robot.camera_target)
+    up = parse_numbers(args.up, "--up", 3) if args.up else (T_base_world[:3, :3] @ [0.0, 0.0, 1.0]).tolist()
+    width = args.width
+    height = width if args.height is None else args.height
+    for flag, v in (("--width", width), ("--height", height)):
+        check_range(flag, v, 8, 4096)
+    fovy = robot.camera_fovy if args.fovy is None else args.fovy
+    if not 0.0 < fovy < 180.0:
+        raise CliError(f"--fovy: expected degrees in (0, 180), got {fovy}")
+    fy = 0.5 * height / np.tan(np.radians(fovy) / 2.0)
+    d = dict(width=width, height=height, fx=fy, fy=fy, cx=0.5 * width, cy=0.5 * height, eye=eye, target=target, up=up)
+    for k in ("fx", "fy", "cx", "cy"):
+        if getattr(args, k) is not None:
+            d[k] = getattr(args, k)
+    try:
+        camera = Camera.from_json(d, robot.T_world_base)
+    except CameraError as e:
+        field, _, why = str(e).partition(":")
+        flag = {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "look_at": "--eye/--target/--up"}.get(field)
+        raise CliError(f"{flag}:{why}" if flag else str(e)) from None
+    camera.save(args.out, robot.T_world_base)
+    if not args.quiet:
+        print(f"wrote {args.out}  ({robot.name}, {width}x{height}, fx {float(camera.fx):.1f}, eye {np.round(eye, 3).tolist()}"
+              f" -> target {np.round(target, 3).tolist()} in the base frame)")
     return 0
 
 
@@ -213,9 +304,12 @@ def planner_settings(args):
 
 
 def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: bool, true_goal=None, frontier_size=200,
-                       progress: bool = False):
+                       progress: bool = False, more_views=(), views=None):
     """result.json, path animation (GIF + MP4), final/overlay/strip images, plots.
 
+    camera, goal_rgb: the (first) view, for the animation and the comparisons.
+    more_views: further (camera, goal image) pairs: final_view<i>.png and overlay_view<i>.png each.
+    views: what each view was made of (files), recorded in result.json.
     progress: a bar on stderr over the output steps (rendering dominates).
     """
     import os
@@ -242,6 +336,8 @@ def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: b
         files["animation_mp4"] = write_animation(os.path.join(out_dir, "path.mp4"), frames)
         step("path.mp4")
         files.update(write_comparison_images(out_dir, robot, scene, out.path, camera, goal_rgb))
+        for i, (cam_i, goal_i) in enumerate(more_views, start=1):
+            files.update(write_view_images(out_dir, robot, scene, out.path[-1], cam_i, goal_i, i))
         step("final/overlay/strip")
         from vrrt_jax.viz.plots import save_plan_arrays, write_plots
 
@@ -256,33 +352,122 @@ def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: b
     summary.update(robot=robot.name, files={k: os.path.basename(v) for k, v in files.items()})
     if true_goal is not None:
         summary["true_goal"] = [float(x) for x in true_goal]
+    if views is not None:
+        summary["views"] = views
     write_text_atomic(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=2) + "\n")
     return summary
 
 
+def goal_views(args, robot):
+    """The goal images, their cameras, masks and backgrounds named on the command line, checked.
+
+    Returns (goals [V, H, W, 3], cameras [V], background: RGB [3] or [V, H, W, 3], masks [V, H, W] or None,
+    views: what each view was made of, for result.json).
+    """
+    from vrrt_jax.io import read_image, read_mask
+
+    images, cams = args.goal_image, args.camera or []
+    masks, backgrounds = args.mask or [], args.background or []
+    n = len(images)
+    for flag, given in (("--camera", cams), ("--mask", masks), ("--background", backgrounds)):
+        if given and len(given) != n:
+            raise CliError(f"{flag}: {n} --goal-image but {len(given)} {flag}; give one {flag} per --goal-image, "
+                           "in the same order")
+    if n > 1 and not cams:
+        raise CliError(f"--camera: {n} --goal-image need one --camera each (the views' camera files)")
+    if backgrounds and args.background_color is not None:
+        raise CliError("give --background or --background-color, not both")
+    goals, cameras = [], []
+    for i, path in enumerate(images):
+        goal = read_image(path, name="--goal-image")
+        h, w = goal.shape[:2]
+        if cams:
+            camera = load_camera(cams[i], robot)
+            if (camera.width, camera.height) != (w, h):
+                raise CliError(f"--goal-image: {path!r} is {w}x{h} (WxH) but its camera {cams[i]!r} is "
+                               f"{camera.width}x{camera.height}")
+        else:
+            if h != w:
+                raise CliError(f"--goal-image: the default camera is square; got {w}x{h} (give the image's --camera file)")
+            camera = robot.camera(w)
+        if goals and goal.shape != goals[0].shape:
+            raise CliError(f"--goal-image: all views must share one image size (they are rendered as one batch); "
+                           f"{images[0]!r} is {goals[0].shape[1]}x{goals[0].shape[0]}, {path!r} is {w}x{h}")
+        goals.append(goal)
+        cameras.append(camera)
+    goals = np.stack(goals)
+    size = goals.shape[1:3]
+    if backgrounds:
+        background = np.stack([read_image(p, size=size, name="--background") for p in backgrounds])
+    elif args.background_color is not None:
+        background = np.asarray(parse_numbers(args.background_color, "--background-color", 3), np.float32)
+        if background.min() < 0 or background.max() > 1:
+            raise CliError(f"--background-color: expected R,G,B in [0, 1], got {args.background_color!r}")
+    else:
+        background = np.ones(3, np.float32)
+    mask = np.stack([read_mask(p, size=size, name="--mask") for p in masks]) if masks else None
+    if mask is not None:
+        empty = [masks[i] for i in range(n) if mask[i].max() == 0]
+        if empty:
+            raise CliError(f"--mask: {empty[0]!r} selects no pixel (white marks the robot)")
+    views = [dict(goal_image=images[i], camera=cams[i] if cams else "default", mask=masks[i] if masks else None,
+                  background=backgrounds[i] if backgrounds else (args.background_color or "1,1,1"))
+             for i in range(n)]
+    return goals, cameras, background, mask, views
+
+
+def search_factor(args, size: tuple[int, int]) -> int:
+    """The whole factor by which ``--search-size`` shrinks goal images of ``size`` = (H, W)."""
+    h, w = size
+    longest = max(h, w)
+    search = longest if args.search_size is None else args.search_size
+    k = longest // search if 8 <= search <= longest else 0
+    if not (k and longest % search == 0 and h % k == 0 and w % k == 0 and min(h, w) // k >= 8):
+        also = "" if h == w else f" by a whole factor that also divides its other side {min(h, w)}"
+        raise CliError(f"--search-size must divide the goal image size {longest}{also} (and be at least 8), got {search}")
+    return k
+
+
+def write_view_images(out_dir, robot, scene, final_q, camera, goal_rgb, i: int) -> dict:
+    """final_view<i>.png (the final pose beside the goal) and overlay_view<i>.png for view ``i``."""
+    import os
+
+    from vrrt_jax.render.mujoco import MujocoRenderer
+    from vrrt_jax.viz.animation import overlay, side_by_side
+
+    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
+        final = r.render(final_q, camera, depth=False).rgb
+    files = {f"final_view{i}": os.path.join(out_dir, f"final_view{i}.png"),
+             f"overlay_view{i}": os.path.join(out_dir, f"overlay_view{i}.png")}
+    write_image(files[f"final_view{i}"], side_by_side(final, goal_rgb))
+    write_image(files[f"overlay_view{i}"], overlay(final, goal_rgb))
+    return files
+
+
 def cmd_plan(args) -> int:
     from vrrt_jax.api import Planner
-    from vrrt_jax.io import read_image
+    from vrrt_jax.camera import scale_camera
+    from vrrt_jax.render.objective import cut_out
 
     robot = get_robot(args.robot)
-    check_out_dir(args.out)
-    goal = read_image(args.goal_image, name="--goal-image")
-    size = goal.shape[0]
-    if goal.shape[0] != goal.shape[1]:
-        raise CliError(f"--goal-image: the default camera is square; got {goal.shape[1]}x{goal.shape[0]}")
-    if args.size is not None and args.size != size:
-        raise CliError(f"--goal-image is {size}x{size} but --size is {args.size}")
-    search = size if args.search_size is None else args.search_size
-    if not (8 <= search <= size and size % search == 0):
-        raise CliError(f"--search-size must divide the goal image size {size} (and be at least 8), got {search}")
+    check_out_dir(args.out, plan=True)
+    goals, cameras, background, mask, views = goal_views(args, robot)
+    h, w = goals.shape[1:3]
+    if args.size is not None and (h, w) != (args.size, args.size):
+        raise CliError(f"--goal-image is {w}x{h} but --size is {args.size}")
+    k = search_factor(args, (h, w))
     start = parse_q(args.start, robot, "--start") if args.start else None
     scene = load_scene(args.scene, robot)
     config, params = planner_settings(args)
-    planner = Planner(robot, load_gaussians(robot, args.model), size=search, config=config, params=params,
-                      refine_size=size if search < size else None)
-    out = planner.plan(goal, q_start=start, scene=scene, seed=args.seed, progress=not args.quiet)
-    summary = write_plan_outputs(args.out, robot, scene, robot.camera(size), goal, out, plots=args.plots,
-                                 progress=not args.quiet)
+    target = goals if mask is None else cut_out(goals, mask, background)
+    one = len(cameras) == 1
+    planner = Planner(robot, load_gaussians(robot, args.model), cameras=[scale_camera(c, 1 / k) for c in cameras],
+                      config=config, params=params, refine_size=max(h, w) if k > 1 else None)
+    out = planner.plan(target[0] if one else target, q_start=start, scene=scene, seed=args.seed,
+                       background=background[0] if (one and background.ndim == 4) else background,
+                       progress=not args.quiet)
+    summary = write_plan_outputs(args.out, robot, scene, cameras[0], goals[0], out, plots=args.plots,
+                                 progress=not args.quiet, more_views=list(zip(cameras[1:], goals[1:])), views=views)
     report(args, summary)
     return 0
 
@@ -306,7 +491,7 @@ def cmd_demo(args) -> int:
     get_robot(args.robot)
     if args.size is not None and not 8 <= args.size <= 4096:
         raise CliError(f"--size must be in [8, 4096], got {args.size}")
-    check_out_dir(args.out)
+    check_out_dir(args.out, plan=True)
     summary = demo.run_demo(args.robot, seed=args.seed, out_dir=args.out, size=args.size, progress=not args.quiet)
     report(args, summary)
     return 0
@@ -342,13 +527,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--random-q", action="store_true", help="a configuration uniform within the limits")
     s.add_argument("--seed", type=int, default=0, help="seed for --random-q")
     s.add_argument("--scene", help="scene JSON (obstacles are drawn)")
-    s.add_argument("--size", type=int, default=480, help="image width and height (px)")
+    s.add_argument("--size", type=int, help="image width and height (px) of the default camera (default 480)")
+    s.add_argument("--camera", help="camera file (JSON, see `vrrt camera`): its view and image size")
+    s.add_argument("--floor", action="store_true", help="draw a textured floor (MuJoCo only)")
     s.add_argument("--renderer", choices=("mujoco", "gaussians"), default="mujoco",
                    help="MuJoCo ground truth, or the differentiable robot Gaussians")
     s.add_argument("--model", help="Gaussian checkpoint (.npz) for --renderer gaussians; default: the shipped one")
     s.add_argument("--out", required=True, help="output .png")
+    s.add_argument("--mask-out", help="also write the robot's mask (MuJoCo's segmentation; white = robot) as a .png")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_render)
+
+    s = sub.add_parser("camera", help="write a camera file: the robot's default camera, moved or resized")
+    s.add_argument("--robot", required=True, help=f"one of {', '.join(ROBOT_NAMES)}")
+    s.add_argument("--eye", help="camera position x,y,z (m, the robot's base frame); default: the default camera's")
+    s.add_argument("--target", help="point looked at x,y,z (m, base frame); default: the default camera's")
+    s.add_argument("--up", help="direction that is up in the image x,y,z (base frame); default: the base's +z")
+    s.add_argument("--width", type=int, default=480, help="image width (px)")
+    s.add_argument("--height", type=int, help="image height (px); default: the width")
+    s.add_argument("--fovy", type=float, help="vertical field of view (degrees); default: the default camera's")
+    for k in ("fx", "fy", "cx", "cy"):
+        s.add_argument(f"--{k}", type=float, help=f"intrinsic {k} (px, OpenCV convention); default: from --fovy, "
+                       "centred principal point")
+    s.add_argument("--out", required=True, help="output .json")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_camera)
 
     s = sub.add_parser("fit", help="fit robot Gaussians to MuJoCo renders")
     s.add_argument("--robot", required=True, help=f"one of {', '.join(ROBOT_NAMES)}")
@@ -375,7 +578,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("plan", help="plan toward a goal image")
     s.add_argument("--robot", required=True, help=f"one of {', '.join(ROBOT_NAMES)}")
-    s.add_argument("--goal-image", required=True, help="goal image (PNG/JPEG, square, from the default camera)")
+    s.add_argument("--goal-image", required=True, action="append",
+                   help="goal image (PNG/JPEG); repeat it with --camera for several views of one goal")
+    s.add_argument("--camera", action="append", help="camera file of the --goal-image in the same position "
+                   "(default: the robot's default camera, square images)")
+    s.add_argument("--mask", action="append", help="grey image marking the robot in the --goal-image in the same "
+                   "position (white = robot); the rest of the goal is replaced by the background")
+    s.add_argument("--background", action="append", help="image of the scene without the robot, one per "
+                   "--goal-image; the render is composited over it")
+    s.add_argument("--background-color", help="R,G,B in [0, 1] behind the render (default 1,1,1: white)")
     s.add_argument("--start", help="start configuration v1,v2,... (default: the robot's start pose)")
     s.add_argument("--scene", help="scene JSON with the obstacles")
     s.add_argument("--model", help="Gaussian checkpoint (.npz); default: the shipped one")

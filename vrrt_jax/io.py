@@ -85,6 +85,16 @@ def to_uint8(rgb: np.ndarray) -> np.ndarray:
     return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
+def check_image_path(path: str, *, mask: bool = False, name: str | None = None) -> None:
+    """``path`` can take an image (``write_image``: .png or .jpg) or a mask (``write_mask``: .png)."""
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    if mask and ext != ".png":
+        raise OutputError(f"{name + ': ' if name else ''}cannot write {path!r}: masks are written as .png files")
+    if not mask and ext not in (".png", ".jpg", ".jpeg"):
+        raise OutputError(f"{name + ': ' if name else ''}cannot write {path!r}: use a .png or .jpg file name")
+    _check_writable(path, name=name)
+
+
 def write_image(path: str, rgb: np.ndarray) -> None:
     """Write an image (PNG/JPEG by extension) atomically; ``rgb`` [H, W, 3] float in [0, 1] or uint8."""
     import imageio.v3 as iio
@@ -98,6 +108,19 @@ def write_image(path: str, rgb: np.ndarray) -> None:
     if img.dtype != np.uint8 and not (np.issubdtype(img.dtype, np.floating) and np.all(np.isfinite(img))):
         raise ValueError(f"rgb: expected uint8 or finite float pixels, got dtype {img.dtype}")
     img = to_uint8(img[..., :3])
+    write_atomic(path, lambda tmp: iio.imwrite(tmp, img))
+
+
+def write_mask(path: str, mask: np.ndarray) -> None:
+    """Write a mask [H, W] (bool, or float in [0, 1]) as a grey PNG atomically (white = 1)."""
+    import imageio.v3 as iio
+
+    if os.path.splitext(os.fspath(path))[1].lower() != ".png":
+        raise OutputError(f"cannot write {path!r}: masks are written as .png files")
+    m = np.asarray(mask)
+    if m.ndim != 2 or 0 in m.shape:
+        raise ValueError(f"mask: expected an array [H, W], got shape {m.shape}")
+    img = (m.astype(np.uint8) * 255) if m.dtype == bool else to_uint8(m[..., None])[..., 0]
     write_atomic(path, lambda tmp: iio.imwrite(tmp, img))
 
 
@@ -145,3 +168,38 @@ def check_image(img, *, size: tuple[int, int] | None = None, name: str = "image"
     if img.min() < 0.0 or img.max() > 1.0:
         raise ValueError(f"{name}: float pixels must lie in [0, 1], got [{img.min():.3g}, {img.max():.3g}]")
     return img
+
+
+def read_mask(path: str, *, size: tuple[int, int] | None = None, name: str = "mask") -> np.ndarray:
+    """Read a grey mask image as [H, W] float32 in [0, 1] (white = 1).
+
+    A one-channel image, or RGB(A) whose three channels are equal (alpha is
+    dropped). Raises ``ValueError`` naming ``name`` for unreadable files, a
+    colour image, or a size other than ``size`` = (height, width).
+    """
+    import imageio.v3 as iio
+
+    try:
+        img = np.asarray(iio.imread(path))
+    except FileNotFoundError:
+        raise ValueError(f"{name}: file {path!r} does not exist") from None
+    except Exception as e:
+        raise ValueError(f"{name}: {path!r} is not a readable image ({e.__class__.__name__})") from None
+    if img.ndim == 3 and img.shape[-1] == 2:  # grey + alpha
+        img = img[..., 0]
+    if img.ndim == 3 and img.shape[-1] in (3, 4):
+        rgb = img[..., :3]
+        if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
+            raise ValueError(f"{name}: {path!r} is a colour image; a mask must be grey (one channel, or R = G = B)")
+        img = rgb[..., 0]
+    if img.ndim != 2 or 0 in img.shape:
+        raise ValueError(f"{name}: expected a grey image [H, W], got shape {img.shape}")
+    if size is not None and tuple(img.shape) != tuple(size):
+        raise ValueError(f"{name}: expected {size[0]}x{size[1]} pixels (HxW), got {img.shape[0]}x{img.shape[1]}")
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) / 255.0
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) / 65535.0
+    if img.dtype == bool:
+        return img.astype(np.float32)
+    raise ValueError(f"{name}: expected 8- or 16-bit pixels, got dtype {img.dtype}")

@@ -38,6 +38,10 @@ class SceneError(ValueError):
     """A scene file or scene value is invalid."""
 
 
+_SCENE_FIELDS = ("format", "version", "robot", "seed", "boxes")
+_BOX_FIELDS = ("center", "half_sizes", "quat")
+
+
 @dataclasses.dataclass(frozen=True)
 class Box:
     """An oriented box: centre [3] (m), half sizes [3] (m), quaternion [4] (w, x, y, z)."""
@@ -109,20 +113,33 @@ class Scene:
 
     @staticmethod
     def from_json(d) -> "Scene":
+        """The scene ``to_json`` wrote. Unknown fields are refused, at the top level as in a box (a
+        misspelt field would otherwise be silently dropped)."""
         if not isinstance(d, dict) or d.get("format") != SCENE_FORMAT:
             raise SceneError(f"not a vrrt scene (expected a JSON object with format={SCENE_FORMAT!r})")
         if d.get("version") != SCENE_VERSION:
             raise SceneError(f"scene version {d.get('version')!r} is not supported (expected {SCENE_VERSION})")
+        unknown = sorted(set(d) - set(_SCENE_FIELDS))
+        if unknown:
+            raise SceneError(f"invalid scene: unknown field {unknown[0]!r} (known: {', '.join(_SCENE_FIELDS)})")
+        if "robot" not in d:
+            raise SceneError("invalid scene: missing 'robot'")
         if "boxes" in d and not isinstance(d["boxes"], list):
             raise SceneError(f"invalid scene: boxes: expected a list of boxes, got {d['boxes']!r}")
         seed = d.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise SceneError(f"invalid scene: seed: expected an integer or null, got {seed!r}")
-        try:
-            boxes = tuple(Box(**b) for b in d["boxes"])
-            return Scene(robot=str(d["robot"]), boxes=boxes, seed=seed)
-        except (KeyError, TypeError) as e:
-            raise SceneError(f"invalid scene: {e}") from e
+        boxes = []
+        for i, b in enumerate(d.get("boxes", [])):
+            if not isinstance(b, dict):
+                raise SceneError(f"invalid scene: boxes[{i}]: expected an object with {', '.join(_BOX_FIELDS)}, got {b!r}")
+            unknown = sorted(set(b) - set(_BOX_FIELDS))
+            missing = [k for k in ("center", "half_sizes") if k not in b]
+            if unknown or missing:
+                raise SceneError(f"invalid scene: boxes[{i}]: " + (f"unknown field {unknown[0]!r}" if unknown else
+                                 f"missing {missing[0]!r}") + f" (known: {', '.join(_BOX_FIELDS)})")
+            boxes.append(Box(**b))
+        return Scene(robot=str(d["robot"]), boxes=tuple(boxes), seed=seed)
 
     def save(self, path: str) -> None:
         """Write JSON atomically (write to a temporary file, then rename)."""
@@ -191,8 +208,39 @@ def set_obstacles(model: mujoco.MjModel, scene: Scene) -> None:
     model.geom_aabb[ids] = np.concatenate([np.zeros_like(size), size], axis=1)
 
 
-def compile_scene(robot: Robot, scene: Scene | None = None, n_slots: int | None = None) -> mujoco.MjModel:
-    """The robot's MuJoCo model with box slots holding ``scene``.
+FLOOR_GROUP = 4  # the optional floor plane of rendering models
+FLOOR_HALF_SIZE = 4.0  # m
+
+
+def add_floor(spec: mujoco.MjSpec) -> None:
+    """A textured floor plane at z = 0 (a grey checkerboard of 10 cm squares) in ``FLOOR_GROUP``.
+
+    It collides with nothing and belongs to the world body, so it is never
+    part of the robot's mask. For rendering "photos" with a background that
+    is not a flat colour.
+    """
+    tex = spec.add_texture()
+    tex.name = "vrrt_floor"
+    tex.type = mujoco.mjtTexture.mjTEXTURE_2D
+    tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_CHECKER
+    tex.rgb1, tex.rgb2 = [0.62, 0.58, 0.52], [0.42, 0.40, 0.37]
+    tex.width = tex.height = 256
+    mat = spec.add_material()
+    mat.name = "vrrt_floor"
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "vrrt_floor"
+    mat.texrepeat = [FLOOR_HALF_SIZE * 10, FLOOR_HALF_SIZE * 10]  # a texture tile: 2 x 2 squares of 10 cm
+    g = spec.worldbody.add_geom()
+    g.name = "vrrt_floor"
+    g.type = mujoco.mjtGeom.mjGEOM_PLANE
+    g.size = [FLOOR_HALF_SIZE, FLOOR_HALF_SIZE, 0.05]
+    g.material = "vrrt_floor"
+    g.group = FLOOR_GROUP
+    g.contype = g.conaffinity = 0
+
+
+def compile_scene(robot: Robot, scene: Scene | None = None, n_slots: int | None = None, *,
+                  floor: bool = False) -> mujoco.MjModel:
+    """The robot's MuJoCo model with box slots holding ``scene`` (and, with ``floor``, ``add_floor``'s plane).
 
     ``n_slots`` defaults to the number of boxes in the scene (at least one, so
     every scene model has obstacles to show).
@@ -207,6 +255,8 @@ def compile_scene(robot: Robot, scene: Scene | None = None, n_slots: int | None 
     for i in range(n_slots):
         g = spec.geom(f"obstacle_{i}")
         g.pos, g.size, g.quat = pos[i].tolist(), size[i].tolist(), quat[i].tolist()
+    if floor:
+        add_floor(spec)
     return spec.compile()
 
 

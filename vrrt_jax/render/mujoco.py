@@ -21,7 +21,7 @@ import numpy as np
 
 from vrrt_jax.camera import Camera
 from vrrt_jax.robots import COLLISION_GROUP, OBSTACLE_GROUP, VISUAL_GROUP, Robot
-from vrrt_jax.scene import Scene, compile_scene
+from vrrt_jax.scene import FLOOR_GROUP, Scene, compile_scene
 
 
 class RenderError(RuntimeError):
@@ -48,11 +48,13 @@ class RenderOptions:
     background: RGB in [0, 1] composited where nothing is drawn.
     show_obstacles: draw the scene's boxes (they never count in the mask).
     show_collision: draw the collision geoms (group 3) instead of the meshes.
+    show_floor: draw a textured floor at z = 0 (``scene.add_floor``; never in the mask).
     """
 
     background: tuple[float, float, float] = (1.0, 1.0, 1.0)
     show_obstacles: bool = False
     show_collision: bool = False
+    show_floor: bool = False
 
     def __post_init__(self):
         try:
@@ -82,14 +84,17 @@ class MujocoRenderer:
                 raise RenderError(f"{name} must be an integer in [1, {MAX_SIZE}], got {v!r}")
         self.robot = robot
         self.scene = scene if scene is not None else Scene(robot.name)
-        self.model = compile_scene(robot, self.scene)
+        self.model = compile_scene(robot, self.scene, floor=True)
         self.model.vis.quality.offsamples = 0
         self.model.vis.global_.offwidth = max(int(width), self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(int(height), self.model.vis.global_.offheight)
         self.data = mujoco.MjData(self.model)
         self.width, self.height = int(width), int(height)
         try:
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            # One visual geom per model geom at most (nothing else is drawn): a scene of 10,000 boxes
+            # would overflow MuJoCo's default buffer of 10,000 and leave the robot out.
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width,
+                                             max_geom=max(10000, self.model.ngeom + 100))
         except Exception as e:
             raise RenderError(
                 f"MuJoCo could not open an offscreen GL context ({e}); install the EGL or OSMesa "
@@ -125,7 +130,16 @@ class MujocoRenderer:
             # Fetch's meshes both draw and collide.
             opt.geomgroup[VISUAL_GROUP] = 1
         opt.geomgroup[OBSTACLE_GROUP] = int(options.show_obstacles)
+        opt.geomgroup[FLOOR_GROUP] = int(options.show_floor)
         return opt
+
+    def _update(self, opt: mujoco.MjvOption, camera: Camera) -> None:
+        r = self._renderer
+        r.update_scene(self.data, camera=-1, scene_option=opt)
+        if r.scene.ngeom >= r.scene.maxgeom:  # MuJoCo drops what does not fit and only warns
+            raise RenderError(f"MuJoCo's visual geom buffer ({r.scene.maxgeom}) is full; the scene has "
+                              f"{self.model.ngeom} geoms")
+        self._set_camera(camera)
 
     def _set_camera(self, camera: Camera) -> None:
         """Point both GL cameras of the scene along ``camera`` with its frustum,
@@ -161,13 +175,11 @@ class MujocoRenderer:
         self._pose(q)
         r = self._renderer
         opt = self._options(options)
-        r.update_scene(self.data, camera=-1, scene_option=opt)
-        self._set_camera(camera)
+        self._update(opt, camera)
         rgb = r.render().astype(np.float32) / 255.0
 
         r.enable_segmentation_rendering()
-        r.update_scene(self.data, camera=-1, scene_option=opt)
-        self._set_camera(camera)
+        self._update(opt, camera)
         seg = r.render()
         r.disable_segmentation_rendering()
         objid, objtype = seg[..., 0], seg[..., 1]
@@ -179,8 +191,7 @@ class MujocoRenderer:
         z = np.zeros(objid.shape, dtype=np.float32)
         if depth:
             r.enable_depth_rendering()
-            r.update_scene(self.data, camera=-1, scene_option=opt)
-            self._set_camera(camera)
+            self._update(opt, camera)
             z = r.render().astype(np.float32)
             r.disable_depth_rendering()
             z = np.where(drawn, z, 0.0).astype(np.float32)

@@ -67,6 +67,28 @@ def downsample(images, factor: int, *, channels: bool = True):
     return a.reshape(*a.shape[:-3], h // factor, factor, w // factor, factor, a.shape[-1]).mean(axis=(-4, -2))
 
 
+def cut_out(goal_rgb, mask, background):
+    """The robot of a goal photo on the planner's background: ``mask * goal + (1 - mask) * background``.
+
+    goal_rgb: [..., H, W, 3] in [0, 1]; mask: [..., H, W] in [0, 1], 1 where
+    the robot is; background: RGB [3] or images [..., H, W, 3], the one the
+    render is composited over. Everything that is not the robot (obstacles,
+    floor, walls) then matches the render wherever the robot is not, and
+    only the robot is compared. (``visual_goal``'s own ``mask`` instead
+    weights pixels: 0 ignores a pixel.)
+    """
+    goal = np.asarray(goal_rgb, np.float32)
+    m = np.asarray(mask, np.float32)
+    if m.shape != goal.shape[:-1]:
+        raise ValueError(f"mask: expected shape {goal.shape[:-1]} of the goal image(s), got {m.shape}")
+    if not np.all(np.isfinite(m)) or m.min() < 0 or m.max() > 1:
+        raise ValueError("mask: expected values in [0, 1]")
+    if m.max() == 0:
+        raise ValueError("mask: selects no pixel (the robot is nowhere in the goal image)")
+    bg = np.broadcast_to(np.asarray(background, np.float32), goal.shape)
+    return m[..., None] * goal + (1.0 - m[..., None]) * bg
+
+
 def stack_cameras(cameras: Sequence[Camera]) -> Camera:
     """Cameras of one size stacked along a leading view axis."""
     sizes = {(c.width, c.height) for c in cameras}

@@ -77,6 +77,25 @@ class Robot:
         """The compiled robot alone (no obstacles), cached."""
         return compile_spec(self.spec(), self.name)
 
+    @functools.cached_property
+    def T_world_base(self) -> np.ndarray:
+        """[4, 4] pose of the robot's base frame in MuJoCo's world frame.
+
+        The base frame is the frame of the model's first body when that body
+        is welded to the world (Panda ``link0``, Fetch ``base_link``, UR5e
+        ``base``, which the Menagerie file turns by pi about z: the UR
+        controller's base frame), else the world frame. Camera files give
+        poses in it.
+        """
+        m = self.model
+        T = np.eye(4)
+        if m.nbody > 1 and m.body_parentid[1] == 0 and m.body_jntnum[1] == 0:
+            data = mujoco.MjData(m)
+            mujoco.mj_kinematics(m, data)
+            T[:3, :3] = data.xmat[1].reshape(3, 3)
+            T[:3, 3] = data.xpos[1]
+        return T
+
     def camera(self, width: int = 480, height: int | None = None) -> Camera:
         """The default camera, framing the whole reachable arm."""
         height = width if height is None else height
