@@ -75,3 +75,19 @@ def test_invalid_scene_file_for_other_robot(tmp_path):
     bad.write_text("{")
     rc, _, err = run_cli("render", "--robot", "fetch", "--scene", str(bad), "--out", str(tmp_path / "x.png"))
     assert rc == 2 and "not valid JSON" in err
+
+
+def test_vectors_that_start_negative(tmp_path, capsys):
+    """argparse takes ``-0.3,...`` for an unknown option; vector flags accept it anyway (also ``--q=``)."""
+    from vrrt_jax.cli import join_negative_vectors
+
+    assert join_negative_vectors(["--q", "-0.3,1", "--eye", "-1e-3,2,3", "--out", "-x.png", "--start", "0,1"]) == [
+        "--q=-0.3,1", "--eye=-1e-3,2,3", "--out", "-x.png", "--start", "0,1"]
+    cam = tmp_path / "c.json"
+    assert main(["camera", "--robot", "ur5e", "--eye", "-1.2,-0.8,0.9", "--target", "-0.1,0,0.3", "--width", "32",
+                 "--out", str(cam), "--quiet"]) == 0
+    assert json.loads(cam.read_text())["T_base_cam"][0][3] == pytest.approx(-1.2)
+    out = tmp_path / "r.png"
+    assert main(["render", "--robot", "ur5e", "--q", "-0.3,-1,1,0,0,0", "--camera", str(cam), "--out", str(out),
+                 "--quiet"]) == 0
+    assert iio.imread(out).shape == (32, 32, 3)

@@ -86,3 +86,20 @@ def test_ten_thousand_boxes_still_draw_the_robot():
         crowded = r.render(robot.q_start, cam, RenderOptions(show_obstacles=True), depth=False)
     assert alone.mask.sum() > 20
     np.testing.assert_array_equal(crowded.mask, alone.mask)
+
+
+def test_a_close_camera_sees_the_whole_robot():
+    """The clip planes are fixed distances: with the scene's parked box slots the model's extent is
+    about 100 m, and MuJoCo's relative near plane (1 % of it) cut a robot 1 m from the camera."""
+    from vrrt_jax.camera import look_at
+    from vrrt_jax.scene import Scene, Box
+
+    robot = get_robot("ur5e")
+    cam = look_at((0.4, -0.7, 0.5), (0.0, 0.0, 0.1), fovy_deg=80, width=64, height=64)
+    alone = render(robot, robot.q_start, cam)  # one parked slot: extent ~100 m
+    near_box = Scene("ur5e", (Box((1.0, 1.0, 0.1), (0.05, 0.05, 0.05)),))  # a small scene: extent ~1.5 m
+    with MujocoRenderer(robot, near_box, width=64, height=64) as r:
+        compact = r.render(robot.q_start, cam)
+    assert compact.mask.sum() > 150
+    np.testing.assert_array_equal(alone.mask, compact.mask)
+    assert 0.5 < alone.depth[alone.mask].min() < 0.9  # parts of the robot nearer than the old 1 m near plane

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 import numpy as np
@@ -626,9 +627,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+VECTOR_FLAGS = ("--q", "--start", "--eye", "--target", "--up", "--background-color")
+_NUMBER_LIST = re.compile(r"^-[0-9.][0-9eE.+\-]*(,\s*[-+]?[0-9.][0-9eE.+\-]*)*,?$|^-(nan|inf)(,.*)?$", re.IGNORECASE)
+
+
+def join_negative_vectors(argv: list[str]) -> list[str]:
+    """``--eye -1.2,0.5,0.8`` as ``--eye=-1.2,0.5,0.8``: argparse takes a value that starts with ``-``
+    and has commas for an unknown option, so a vector whose first number is negative needs this."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VECTOR_FLAGS and i + 1 < len(argv) and _NUMBER_LIST.match(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser().parse_args(join_negative_vectors([str(a) for a in argv]))
         return args.fn(args)
     except (CliError, *USER_ERRORS) as e:
         msg = str(e).splitlines()[0] if str(e) else e.__class__.__name__

@@ -67,6 +67,7 @@ class RenderOptions:
 
 
 MAX_SIZE = 4096
+NEAR_M, FAR_M = 0.01, 200.0  # clip planes (m from the camera)
 
 
 class MujocoRenderer:
@@ -86,6 +87,12 @@ class MujocoRenderer:
         self.scene = scene if scene is not None else Scene(robot.name)
         self.model = compile_scene(robot, self.scene, floor=True)
         self.model.vis.quality.offsamples = 0
+        # MuJoCo's clip planes are fractions of the model's extent, which the parked box slots (100 m
+        # below) inflate to about 100 m: the near plane sat 1 m from the camera and cut the robot out
+        # of any closer view. Fixed distances instead.
+        extent = float(self.model.stat.extent)
+        self.model.vis.map.znear = NEAR_M / extent
+        self.model.vis.map.zfar = FAR_M / extent
         self.model.vis.global_.offwidth = max(int(width), self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(int(height), self.model.vis.global_.offheight)
         self.data = mujoco.MjData(self.model)
