@@ -445,6 +445,25 @@ def write_view_images(out_dir, robot, scene, final_q, camera, goal_rgb, i: int) 
     return files
 
 
+def occlusion_weights(robot, scene, cameras, mask, views):
+    """[V, H, W] pixel weights that leave out where a known obstacle may hide the robot, or None.
+
+    A pixel is left out (weight 0) where one of the scene's boxes is drawn from that view and the
+    goal's mask (if given) shows no robot: the robot may be behind the box there, and comparing its
+    render with the box (or with the background a cut-out puts there) would pull it away.
+    """
+    if scene is None or not scene.boxes:
+        return None
+    from vrrt_jax.render.mujoco import obstacle_pixels
+
+    hidden = np.stack([obstacle_pixels(robot, scene, c) for c in cameras])
+    if mask is not None:
+        hidden &= mask < 0.5
+    for v, n in zip(views, hidden.sum(axis=(1, 2))):
+        v["ignored_pixels"] = int(n)
+    return 1.0 - hidden.astype(np.float32)
+
+
 def cmd_plan(args) -> int:
     from vrrt_jax.api import Planner
     from vrrt_jax.camera import scale_camera
@@ -461,12 +480,13 @@ def cmd_plan(args) -> int:
     scene = load_scene(args.scene, robot)
     config, params = planner_settings(args)
     target = goals if mask is None else cut_out(goals, mask, background)
+    weight = occlusion_weights(robot, scene, cameras, mask, views)
     one = len(cameras) == 1
     planner = Planner(robot, load_gaussians(robot, args.model), cameras=[scale_camera(c, 1 / k) for c in cameras],
                       config=config, params=params, refine_size=max(h, w) if k > 1 else None)
     out = planner.plan(target[0] if one else target, q_start=start, scene=scene, seed=args.seed,
                        background=background[0] if (one and background.ndim == 4) else background,
-                       progress=not args.quiet)
+                       mask=None if weight is None else (weight[0] if one else weight), progress=not args.quiet)
     summary = write_plan_outputs(args.out, robot, scene, cameras[0], goals[0], out, plots=args.plots,
                                  progress=not args.quiet, more_views=list(zip(cameras[1:], goals[1:])), views=views)
     report(args, summary)
@@ -589,7 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "--goal-image; the render is composited over it")
     s.add_argument("--background-color", help="R,G,B in [0, 1] behind the render (default 1,1,1: white)")
     s.add_argument("--start", help="start configuration v1,v2,... (default: the robot's start pose)")
-    s.add_argument("--scene", help="scene JSON with the obstacles")
+    s.add_argument("--scene", help="scene JSON with the obstacles (pixels where a box may hide the robot, "
+                   "i.e. drawn and not in the --mask, are not compared)")
     s.add_argument("--model", help="Gaussian checkpoint (.npz); default: the shipped one")
     s.add_argument("--size", type=int, help="expected goal image size (px)")
     s.add_argument("--search-size", type=int, help="search on the goal image area-averaged to this size (it must "

@@ -49,12 +49,14 @@ class RenderOptions:
     show_obstacles: draw the scene's boxes (they never count in the mask).
     show_collision: draw the collision geoms (group 3) instead of the meshes.
     show_floor: draw a textured floor at z = 0 (``scene.add_floor``; never in the mask).
+    show_robot: draw the robot (off: the obstacles or floor alone).
     """
 
     background: tuple[float, float, float] = (1.0, 1.0, 1.0)
     show_obstacles: bool = False
     show_collision: bool = False
     show_floor: bool = False
+    show_robot: bool = True
 
     def __post_init__(self):
         try:
@@ -132,10 +134,11 @@ class MujocoRenderer:
     def _options(self, options: RenderOptions) -> mujoco.MjvOption:
         opt = mujoco.MjvOption()
         opt.geomgroup[:] = 0
-        opt.geomgroup[COLLISION_GROUP if options.show_collision else VISUAL_GROUP] = 1
-        if options.show_collision:
-            # Fetch's meshes both draw and collide.
-            opt.geomgroup[VISUAL_GROUP] = 1
+        if options.show_robot:
+            opt.geomgroup[COLLISION_GROUP if options.show_collision else VISUAL_GROUP] = 1
+            if options.show_collision:
+                # Fetch's meshes both draw and collide.
+                opt.geomgroup[VISUAL_GROUP] = 1
         opt.geomgroup[OBSTACLE_GROUP] = int(options.show_obstacles)
         opt.geomgroup[FLOOR_GROUP] = int(options.show_floor)
         return opt
@@ -219,6 +222,14 @@ class MujocoRenderer:
             raise RenderError(f"{len(qs)} configurations but {len(cams)} cameras")
         frames = [self.render(q, c, options, depth=depth) for q, c in zip(qs, cams)]
         return Frame(*(np.stack(x) for x in zip(*frames)))
+
+
+def obstacle_pixels(robot: Robot, scene: Scene, camera: Camera) -> np.ndarray:
+    """[H, W] bool: where ``camera`` sees one of ``scene``'s boxes (the robot not drawn, so boxes behind
+    where the robot may be count too): the pixels of a photo in which a known obstacle may hide the robot."""
+    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
+        frame = r.render(robot.q_start, camera, RenderOptions(show_obstacles=True, show_robot=False), depth=True)
+    return frame.depth > 0
 
 
 def render(
