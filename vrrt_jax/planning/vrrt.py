@@ -79,9 +79,12 @@ class PlannerConfig:
       nearest-node parent, or one drawn twice in a batch) explores around it
       instead. The paper does not say; False gives the plain rule.
     render_chunk: render the ``batch_size`` new nodes of an iteration this
-      many at a time (``lax.map``) instead of all at once; 0, the default,
-      renders all at once. Bounds memory: at 480² the 32 x 32 renders of 32
-      problems planned at once need 86 GiB, more than an H100 has.
+      many at a time (``lax.map``) instead of all at once (0). Bounds memory:
+      at 480² the 32 x 32 renders of 32 problems planned at once need 86 GiB,
+      more than an H100 has. None, the default, picks by backend at trace
+      time: 1 on the CPU, where a vmapped render runs every image to the
+      slowest one's chunk count and out of cache (one at a time was 1.6-2x
+      faster at 96²), 0 elsewhere.
     """
 
     capacity: int = 4096
@@ -96,7 +99,7 @@ class PlannerConfig:
     history_length: int = 2048
     progress_every: int = 0
     exploit_once: bool = True
-    render_chunk: int = 0
+    render_chunk: int | None = None
 
     def __post_init__(self):
         if self.frontier_strategy not in frontier_lib.FRONTIER_STRATEGIES:
@@ -112,8 +115,15 @@ class PlannerConfig:
             raise ValueError("edge_points and shortcut_points must be at least 2")
         if self.progress_every < 0:
             raise ValueError(f"progress_every must be >= 0 (0: no progress reports), got {self.progress_every}")
-        if not 0 <= self.render_chunk <= self.batch_size:
-            raise ValueError(f"render_chunk must be in [0, batch_size={self.batch_size}] (0: all at once), got {self.render_chunk}")
+        if self.render_chunk is not None and not 0 <= self.render_chunk <= self.batch_size:
+            raise ValueError(f"render_chunk must be None (by backend) or in [0, batch_size={self.batch_size}] "
+                             f"(0: all at once), got {self.render_chunk}")
+
+    def resolved_render_chunk(self) -> int:
+        """``render_chunk``, with None resolved for the default backend (1 on the CPU, else 0)."""
+        if self.render_chunk is not None:
+            return self.render_chunk
+        return 1 if jax.default_backend() == "cpu" else 0
 
 
 @jax.tree_util.register_dataclass
@@ -349,8 +359,9 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     keep = in_limits & moved & finite & edges_free[:, 0]
 
     q_eval = jnp.where(carry.rooted, safe_q, tree.q[0])
-    if 0 < config.render_chunk < config.batch_size:
-        loss, grad = jax.lax.map(problem.objective.value_and_grad, q_eval, batch_size=config.render_chunk)
+    render_chunk = config.resolved_render_chunk()
+    if 0 < render_chunk < config.batch_size:
+        loss, grad = jax.lax.map(problem.objective.value_and_grad, q_eval, batch_size=render_chunk)
     else:
         loss, grad = jax.vmap(problem.objective.value_and_grad)(q_eval)
     keep = keep & jnp.isfinite(loss) & jnp.all(jnp.isfinite(grad), axis=-1)
@@ -388,11 +399,28 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
     return jax.tree.map(lambda g, r: jnp.where(carry.rooted, g, r), grown, rooted)
 
 
-def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> PlanResult:
-    """Grow a vRRT tree from ``problem.q_start`` and return the best path.
+class Search(NamedTuple):
+    """What ``search`` returns: the grown tree and how the loop ended.
 
-    Pure and jit-able with ``config`` static; ``jax.vmap`` over ``problem``
-    (and ``key``, and ``params`` for sweeps) plans many problems at once.
+    tree: the final ``Tree``. best_node: [] its lowest-loss node.
+    iterations: [] iterations run. stop_reason: [] index into ``STOP_REASONS``.
+    history: per-iteration ``History``. key: the loop's last PRNG key (the
+    path's shortcutting draws from it).
+    """
+
+    tree: Tree
+    best_node: jax.Array
+    iterations: jax.Array
+    stop_reason: jax.Array
+    history: History
+    key: jax.Array
+
+
+def search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> Search:
+    """Grow a vRRT tree from ``problem.q_start`` until the stop rule, the iteration limit or a full tree.
+
+    The first half of ``plan``; ``finish`` is the second. Pure and jit-able
+    with ``config`` static.
     """
     params = params.as_arrays()
     q0 = problem.q_start.astype(jnp.float32)
@@ -425,10 +453,19 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         [GOAL_REACHED, CONVERGED, MAX_ITERATIONS],
         CAPACITY,
     ).astype(jnp.int32)
-
     best_node = jnp.argmin(jnp.where(tree.valid, tree.loss, jnp.inf)).astype(jnp.int32)
-    path, points, raw_path, raw_points = extract_path(config, params, tree, best_node, problem.validity,
-                                                      jax.random.fold_in(carry.key, 1))
+    return Search(tree, best_node, carry.iteration, stop_reason, carry.history, carry.key)
+
+
+def finish(config: PlannerConfig, params: PlannerParams, found: Search, validity) -> PlanResult:
+    """The path to ``found``'s best node, shortcut inside ``validity``: the second half of ``plan``.
+
+    A program of its own in ``Planner`` (compiled beside the search's, on
+    another thread: XLA compiles one program on one core).
+    """
+    tree, best_node = found.tree, found.best_node
+    path, points, raw_path, raw_points = extract_path(config, params, tree, best_node, validity,
+                                                      jax.random.fold_in(found.key, 1))
     return PlanResult(
         path=path,
         path_points=points,
@@ -438,11 +475,20 @@ def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: ja
         final_q=tree.q[best_node],
         final_loss=tree.loss[best_node],
         best_node=best_node,
-        iterations=carry.iteration,
-        stop_reason=stop_reason,
+        iterations=found.iterations,
+        stop_reason=found.stop_reason,
         tree=tree,
-        history=carry.history,
+        history=found.history,
     )
+
+
+def plan(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> PlanResult:
+    """Grow a vRRT tree from ``problem.q_start`` and return the best path: ``search``, then ``finish``.
+
+    Pure and jit-able with ``config`` static; ``jax.vmap`` over ``problem``
+    (and ``key``, and ``params`` for sweeps) plans many problems at once.
+    """
+    return finish(config, params, search(config, params, problem, key), problem.validity)
 
 
 def extract_path(config: PlannerConfig, params: PlannerParams, tree: Tree, node: jax.Array, validity,
