@@ -10,7 +10,7 @@ the last value of each row is the paper's "Avg." column.
 from __future__ import annotations
 
 BINS = ("0.5", "1.0", "1.5", "2.0", "2.5")
-ROBOT_LABELS = {"panda": "Franka", "ur5e": "UR5e", "fetch": "Fetch"}
+ROBOT_LABELS = {"panda": "Franka", "ur5e": "UR5e", "ur5e_robotiq": "UR5e + 2F-85", "fetch": "Fetch"}
 
 # Tab. 1 (\label{tab:mp}): visual-goal motion planning. {robot: {method: {metric: [5 bins + avg]}}}
 TABLE1 = {

@@ -33,7 +33,7 @@ from vrrt_jax.bench import methods as M
 from vrrt_jax.bench.runner import SCHEMA
 
 BIN_KEYS = paper.BINS
-ROBOT_ORDER = ("panda", "ur5e", "fetch")
+ROBOT_ORDER = ("panda", "ur5e", "ur5e_robotiq", "fetch")
 
 
 def default_results_dir() -> str:
