@@ -103,3 +103,38 @@ def test_a_close_camera_sees_the_whole_robot():
     assert compact.mask.sum() > 150
     np.testing.assert_array_equal(alone.mask, compact.mask)
     assert 0.5 < alone.depth[alone.mask].min() < 0.9  # parts of the robot nearer than the old 1 m near plane
+
+
+def test_obstacle_pixels_and_the_weights_that_leave_occluded_robot_pixels_out():
+    """A box in front of the arm: ``obstacle_pixels`` is where the boxes are drawn with the robot
+    hidden (``show_robot=False``), so also behind the arm; the plan's weights drop only the box
+    pixels that the goal's mask does not claim for the robot."""
+    from vrrt_jax.cli import occlusion_weights
+    from vrrt_jax.render.mujoco import obstacle_pixels
+    from vrrt_jax.scene import Box, Scene
+
+    robot = get_robot("ur5e")
+    cam = robot.camera(48)
+    alone = render(robot, robot.q_start, cam)
+    # A box between the camera and the robot's middle, covering part of the arm.
+    T = np.asarray(cam.T_cam_world, np.float64)
+    eye = -T[:3, :3].T @ T[:3, 3]
+    with MujocoRenderer(robot, width=48, height=48) as r:
+        d = r.render(robot.q_start, cam).depth
+    v, u = np.argwhere(alone.mask)[len(np.argwhere(alone.mask)) // 2]
+    ray = T[:3, :3].T @ np.array([(u + 0.5 - float(cam.cx)) / float(cam.fx), (v + 0.5 - float(cam.cy)) / float(cam.fy), 1.0])
+    centre = eye + 0.6 * float(d[v, u]) * ray
+    scene = Scene("ur5e", (Box(tuple(centre), (0.05, 0.05, 0.05)),))
+    with MujocoRenderer(robot, scene, width=48, height=48) as r:
+        boxes_only = r.render(robot.q_start, cam, RenderOptions(show_obstacles=True, show_robot=False))
+        photo = r.render(robot.q_start, cam, RenderOptions(show_obstacles=True))
+    hidden = obstacle_pixels(robot, scene, cam)
+    assert not boxes_only.mask.any() and np.all(boxes_only.rgb[~hidden] == 1.0)  # no robot drawn
+    occluded = alone.mask & ~photo.mask  # robot pixels the box covers in the photo
+    assert occluded.sum() > 5 and hidden[occluded].all()
+    views = [{}]
+    w = occlusion_weights(robot, scene, [cam], photo.mask[None].astype(np.float32), views)
+    assert w.shape == (1, 48, 48) and set(np.unique(w)) == {0.0, 1.0}
+    np.testing.assert_array_equal(w[0] == 0, hidden & ~photo.mask)
+    assert views[0]["ignored_pixels"] == int((w[0] == 0).sum())
+    assert occlusion_weights(robot, None, [cam], None, [{}]) is None
