@@ -91,3 +91,49 @@ def test_vectors_that_start_negative(tmp_path, capsys):
     assert main(["render", "--robot", "ur5e", "--q", "-0.3,-1,1,0,0,0", "--camera", str(cam), "--out", str(out),
                  "--quiet"]) == 0
     assert iio.imread(out).shape == (32, 32, 3)
+
+
+def test_plan_goal_views_masks_and_backgrounds(tmp_path):
+    """What ``vrrt plan`` makes of its per-view flags before planning: each --goal-image with its
+    --camera, a --background image per view (composited under the render) or one
+    --background-color, and --mask cutting each photo out onto that background."""
+    from vrrt_jax.cli import build_parser, goal_views, join_negative_vectors
+    from vrrt_jax.render.objective import cut_out
+    from vrrt_jax.robots import get_robot
+
+    robot = get_robot("ur5e")
+    rng = np.random.default_rng(0)
+    paths = {}
+    for name in ("a", "b"):
+        assert main(["camera", "--robot", "ur5e", "--eye", "1.2,-0.4,0.8" if name == "a" else "-0.3,1.1,0.7",
+                     "--target", "0,0,0.3", "--width", "24", "--height", "16", "--out", str(tmp_path / f"{name}.json"),
+                     "--quiet"]) == 0
+        for kind, shape in (("goal", (16, 24, 3)), ("bg", (16, 24, 3)), ("mask", (16, 24))):
+            img = rng.integers(0, 256, shape, dtype=np.uint8)
+            if kind == "mask":
+                img = np.where(img > 127, 255, 0).astype(np.uint8)
+            iio.imwrite(tmp_path / f"{kind}_{name}.png", img)
+            paths[kind, name] = str(tmp_path / f"{kind}_{name}.png")
+
+    def views(*extra):
+        argv = ["plan", "--robot", "ur5e", "--out", str(tmp_path / "o")]
+        for name in ("a", "b"):
+            argv += ["--goal-image", paths["goal", name], "--camera", str(tmp_path / f"{name}.json")]
+        return goal_views(build_parser().parse_args(join_negative_vectors([*argv, *extra])), robot)
+
+    bg_args = [a for n in ("a", "b") for a in ("--background", paths["bg", n])]
+    goals, cameras, background, mask, info = views(*bg_args)
+    assert goals.shape == (2, 16, 24, 3) and mask is None and [(c.width, c.height) for c in cameras] == [(24, 16)] * 2
+    assert not np.allclose(cameras[0].T_cam_world, cameras[1].T_cam_world)
+    np.testing.assert_allclose(background, np.stack([iio.imread(paths["bg", n]) for n in ("a", "b")]) / 255, atol=1e-6)
+    assert [v["background"] for v in info] == [paths["bg", "a"], paths["bg", "b"]]
+
+    mask_args = [a for n in ("a", "b") for a in ("--mask", paths["mask", n])]
+    goals, _, background, mask, info = views(*mask_args, "--background-color", "0,0.5,1")
+    np.testing.assert_array_equal(background, [0.0, 0.5, 1.0])
+    m = np.stack([iio.imread(paths["mask", n]) > 127 for n in ("a", "b")])
+    np.testing.assert_array_equal(mask > 0.5, m)
+    target = cut_out(goals, mask, background)
+    np.testing.assert_allclose(target[m], goals[m])
+    np.testing.assert_allclose(target[~m], np.broadcast_to([0.0, 0.5, 1.0], target[~m].shape))
+    assert [v["mask"] for v in info] == [paths["mask", "a"], paths["mask", "b"]]
