@@ -188,6 +188,15 @@ def test_report_tables_by_hand(tmp_path):
     assert all(os.path.getsize(f) > 1000 for f in files)
 
 
+def test_report_names_and_orders_the_gripper_ur5e_after_the_bare_one():
+    """ur5e_robotiq (no paper numbers) is labelled and listed between the bare UR5e and Fetch, not
+    sorted after Fetch under its raw name."""
+    records = [rec("t0", "vrrt", 0.5, True, robot=r) for r in ("fetch", "ur5e_robotiq", "ur5e")]
+    text = report.build_report(records)
+    rows = [l for l in text.splitlines() if l.startswith("| ") and "| Ours (vRRT) | SR |" in l]
+    assert [l.split(" | ")[0] for l in rows[:3]] == ["| UR5e", "| UR5e + 2F-85", "| Fetch"], rows
+
+
 def test_report_reads_folders_and_drops_duplicates(tmp_path):
     a = synthetic_records()
     write_jsonl(tmp_path / "a.jsonl", a)
