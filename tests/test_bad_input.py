@@ -771,7 +771,7 @@ def test_cli_plan_views_masks_backgrounds_bad_input(capsys, tmp_path, files, vie
     (out / "notes.txt").write_text("mine")
     cli_error(capsys, tmp_path, [*plan, *goal], r"--out: .*out' is not empty and holds no earlier plan")
     (out / "result.json").write_text(json.dumps({"robot": "ur5e", "final_q": [0] * 6, "files": {}}))
-    from vrrt_jax.cli import check_out_dir
+    from vrrt_jax.io import check_out_dir
 
     check_out_dir(str(out), plan=True)
     assert (out / "notes.txt").read_text() == "mine"

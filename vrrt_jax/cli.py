@@ -8,17 +8,36 @@ traceback. Internal errors still show a traceback: they are bugs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import re
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import vrrt_jax  # noqa: F401  (chooses the GL backend)
-from vrrt_jax.camera import Camera, CameraError
-from vrrt_jax.io import OutputError, write_image
+from vrrt_jax import compile_cache, demo
+from vrrt_jax.api import Planner
+from vrrt_jax.bench.cli import register as register_bench
+from vrrt_jax.camera import Camera, CameraError, scale_camera
+from vrrt_jax.io import (OutputError, check_image_path, check_out_dir, check_writable, read_image, read_mask,
+                         write_image, write_mask)
+from vrrt_jax.kinematics import make_kinematics
+from vrrt_jax.models import load_shipped
+from vrrt_jax.outputs import write_plan_outputs
+from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
+from vrrt_jax.render import checkpoint
+from vrrt_jax.render.fit import FitConfig, evaluate, fit
+from vrrt_jax.render.gaussians import render_q
+from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions, obstacle_pixels
+from vrrt_jax.render.objective import cut_out
+from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import ROBOT_NAMES, RobotError, get_robot
 from vrrt_jax.scene import Scene, SceneError, generate_scene
+from vrrt_jax.viz.plots import load_plan_arrays, write_plots
 
 USER_ERRORS = (RobotError, SceneError, CameraError, OutputError, ValueError, FileNotFoundError, PermissionError)
 
@@ -50,42 +69,6 @@ def load_scene(path: str | None, robot) -> Scene | None:
     if scene.robot != robot.name:
         raise CliError(f"--scene: {path!r} is a scene for {scene.robot!r}, not {robot.name!r}")
     return scene
-
-
-def holds_plan(path: str) -> bool:
-    """Whether the folder ``path`` holds the result.json of an earlier ``vrrt plan`` or ``vrrt demo``."""
-    import os
-
-    try:
-        with open(os.path.join(path, "result.json")) as f:
-            d = json.load(f)
-    except (OSError, ValueError):
-        return False
-    return isinstance(d, dict) and {"final_q", "files", "robot"} <= set(d)
-
-
-def check_out_dir(path: str, flag: str = "--out", *, plan: bool = False) -> None:
-    """Fail before any work if the output folder ``path`` cannot be made or written.
-
-    plan: the folder takes a plan's outputs: it must be missing, empty, or
-    hold an earlier plan (whose files are replaced); any other folder's files
-    would be mixed with the plan's.
-    """
-    import os
-
-    path = os.path.abspath(path)
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise CliError(f"{flag}: {path!r} is a file, not a folder")
-    if plan and os.path.isdir(path) and os.listdir(path) and not holds_plan(path):
-        raise CliError(f"{flag}: {path!r} is not empty and holds no earlier plan (no result.json of vrrt plan); "
-                       "choose a new or empty folder")
-    parent = path
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise CliError(f"{flag}: {path!r} cannot be created ({parent!r} is a file)")
-    if not os.access(parent, os.W_OK):
-        raise CliError(f"{flag}: {parent!r} is not writable")
 
 
 def check_range(flag: str, value: int, lo: int, hi: int | None = None) -> None:
@@ -153,9 +136,6 @@ def cmd_robots(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from vrrt_jax.io import check_image_path, write_mask
-    from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions
-
     robot = get_robot(args.robot)
     if args.camera is not None and args.size is not None:
         raise CliError("give --size or --camera, not both (the camera file sets the image size)")
@@ -189,10 +169,8 @@ def cmd_render(args) -> int:
 
 def cmd_camera(args) -> int:
     """Write a camera file: the robot's default camera, moved or resized by the flags."""
-    from vrrt_jax.io import _check_writable
-
     robot = get_robot(args.robot)
-    _check_writable(args.out, name="--out")
+    check_writable(args.out, name="--out")
     if not args.out.endswith(".json"):
         raise CliError(f"--out: camera files are .json files, got {args.out!r}")
     T_base_world = np.linalg.inv(robot.T_world_base)
@@ -227,9 +205,6 @@ def cmd_camera(args) -> int:
 
 def load_gaussians(robot, model_path: str | None):
     """The shipped model of ``robot``, or the checkpoint at ``model_path``."""
-    from vrrt_jax.models import load_shipped
-    from vrrt_jax.render import checkpoint
-
     if model_path is None:
         return load_shipped(robot)
     rg, _ = checkpoint.load(model_path, robot)
@@ -237,13 +212,6 @@ def load_gaussians(robot, model_path: str | None):
 
 
 def render_gaussians(robot, q, camera, model_path: str | None) -> np.ndarray:
-    import jax
-    import jax.numpy as jnp
-
-    from vrrt_jax.kinematics import make_kinematics
-    from vrrt_jax.render.gaussians import render_q
-    from vrrt_jax.render.rasterize import RasterConfig
-
     rg = load_gaussians(robot, model_path)
     raster = RasterConfig(max_gaussians_per_tile=1024)
     # One compiled program (cached across runs), not op by op.
@@ -252,14 +220,8 @@ def render_gaussians(robot, q, camera, model_path: str | None) -> np.ndarray:
 
 
 def cmd_fit(args) -> int:
-    import dataclasses
-
-    from vrrt_jax.io import _check_writable
-    from vrrt_jax.render import checkpoint
-    from vrrt_jax.render.fit import FitConfig, evaluate, fit
-
     robot = get_robot(args.robot)
-    _check_writable(args.out, name="--out")
+    check_writable(args.out, name="--out")
     if not args.out.endswith(".npz"):
         raise CliError(f"--out: checkpoints are .npz files, got {args.out!r}")
     for flag, value, lo, hi in (("--eval-poses", args.eval_poses, 1, None), ("--eval-size", args.eval_size, 8, 4096)):
@@ -296,8 +258,6 @@ def cmd_scene(args) -> int:
 
 
 def planner_settings(args):
-    from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
-
     check_range("--batch", args.batch, 1)
     check_range("--capacity", args.capacity, args.batch + 1)
     check_range("--iterations", args.iterations, 1)
@@ -306,68 +266,12 @@ def planner_settings(args):
     return config, params
 
 
-def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: bool, true_goal=None, frontier_size=200,
-                       progress: bool = False, more_views=(), views=None):
-    """result.json, path animation (GIF + MP4), final/overlay/strip images, plots.
-
-    camera, goal_rgb: the (first) view, for the animation and the comparisons.
-    more_views: further (camera, goal image) pairs: final_view<i>.png and overlay_view<i>.png each.
-    views: what each view was made of (files), recorded in result.json.
-    progress: a bar on stderr over the output steps (rendering dominates).
-    """
-    import os
-
-    from tqdm import tqdm
-
-    from vrrt_jax.io import write_text_atomic
-    from vrrt_jax.viz.animation import path_frames, write_animation, write_comparison_images
-
-    os.makedirs(out_dir, exist_ok=True)
-    files = {}
-    bar = tqdm(total=6 if plots else 5, desc="outputs", unit="step", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True)
-
-    def step(name):
-        bar.set_postfix_str(name, refresh=False)
-        bar.update(1)
-
-    with bar:
-        frames = path_frames(robot, scene, out.path, camera, goal_rgb, n_frames=min(60, max(12, 4 * len(out.path))))
-        step("frames")
-        files["animation_gif"] = write_animation(os.path.join(out_dir, "path.gif"), frames)
-        step("path.gif")
-        files["animation_mp4"] = write_animation(os.path.join(out_dir, "path.mp4"), frames)
-        step("path.mp4")
-        files.update(write_comparison_images(out_dir, robot, scene, out.path, camera, goal_rgb))
-        for i, (cam_i, goal_i) in enumerate(more_views, start=1):
-            files.update(write_view_images(out_dir, robot, scene, out.path[-1], cam_i, goal_i, i))
-        step("final/overlay/strip")
-        from vrrt_jax.viz.plots import save_plan_arrays, write_plots
-
-        files["plan_arrays"] = save_plan_arrays(os.path.join(out_dir, "plan.npz"), out.result,
-                                                frontier_size=frontier_size, goal_q=true_goal)
-        step("plan.npz")
-        if plots:
-            tree_png, progress_png = write_plots(out.result, out_dir, frontier_size=frontier_size, goal_q=true_goal)
-            files.update(tree=tree_png, progress=progress_png)
-            step("plots")
-    summary = out.summary()
-    summary.update(robot=robot.name, files={k: os.path.basename(v) for k, v in files.items()})
-    if true_goal is not None:
-        summary["true_goal"] = [float(x) for x in true_goal]
-    if views is not None:
-        summary["views"] = views
-    write_text_atomic(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
 def goal_views(args, robot):
     """The goal images, their cameras, masks and backgrounds named on the command line, checked.
 
     Returns (goals [V, H, W, 3], cameras [V], background: RGB [3] or [V, H, W, 3], masks [V, H, W] or None,
     views: what each view was made of, for result.json).
     """
-    from vrrt_jax.io import read_image, read_mask
 
     images, cams = args.goal_image, args.camera or []
     masks, backgrounds = args.mask or [], args.background or []
@@ -431,22 +335,6 @@ def search_factor(args, size: tuple[int, int]) -> int:
     return k
 
 
-def write_view_images(out_dir, robot, scene, final_q, camera, goal_rgb, i: int) -> dict:
-    """final_view<i>.png (the final pose beside the goal) and overlay_view<i>.png for view ``i``."""
-    import os
-
-    from vrrt_jax.render.mujoco import MujocoRenderer
-    from vrrt_jax.viz.animation import overlay, side_by_side
-
-    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
-        final = r.render(final_q, camera, depth=False).rgb
-    files = {f"final_view{i}": os.path.join(out_dir, f"final_view{i}.png"),
-             f"overlay_view{i}": os.path.join(out_dir, f"overlay_view{i}.png")}
-    write_image(files[f"final_view{i}"], side_by_side(final, goal_rgb))
-    write_image(files[f"overlay_view{i}"], overlay(final, goal_rgb))
-    return files
-
-
 def occlusion_weights(robot, scene, cameras, mask, views):
     """[V, H, W] pixel weights that leave out where a known obstacle may hide the robot, or None.
 
@@ -456,7 +344,6 @@ def occlusion_weights(robot, scene, cameras, mask, views):
     """
     if scene is None or not scene.boxes:
         return None
-    from vrrt_jax.render.mujoco import obstacle_pixels
 
     hidden = np.stack([obstacle_pixels(robot, scene, c) for c in cameras])
     if mask is not None:
@@ -467,10 +354,6 @@ def occlusion_weights(robot, scene, cameras, mask, views):
 
 
 def cmd_plan(args) -> int:
-    from vrrt_jax.api import Planner
-    from vrrt_jax.camera import scale_camera
-    from vrrt_jax.render.objective import cut_out
-
     robot = get_robot(args.robot)
     check_out_dir(args.out, plan=True)
     goals, cameras, background, mask, views = goal_views(args, robot)
@@ -509,8 +392,6 @@ def report(args, summary):
 
 
 def cmd_demo(args) -> int:
-    from vrrt_jax import demo
-
     get_robot(args.robot)
     if args.size is not None and not 8 <= args.size <= 4096:
         raise CliError(f"--size must be in [8, 4096], got {args.size}")
@@ -521,10 +402,6 @@ def cmd_demo(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    import os
-
-    from vrrt_jax.viz.plots import load_plan_arrays, write_plots
-
     path = os.path.join(args.result, "plan.npz")
     result, frontier_size, goal_q = load_plan_arrays(path)
     files = write_plots(result, args.out or args.result, frontier_size=frontier_size, goal_q=goal_q)
@@ -647,7 +524,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_scene)
 
-    from vrrt_jax.bench.cli import register as register_bench
 
     register_bench(sub)  # vrrt bench make-dataset | run | report | methods
     return p
@@ -673,8 +549,6 @@ def join_negative_vectors(argv: list[str]) -> list[str]:
 
 
 def main(argv=None) -> int:
-    from vrrt_jax import compile_cache
-
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = build_parser().parse_args(join_negative_vectors([str(a) for a in argv]))

@@ -17,7 +17,13 @@ import sys
 import jax
 import numpy as np
 
+from vrrt_jax.api import Planner
+from vrrt_jax.bench.dataset import mujoco_path_collides, sample_goal_candidates
+from vrrt_jax.collision import make_checker
+from vrrt_jax.outputs import write_plan_outputs
+from vrrt_jax.planning.validity import start_free_test
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
+from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.robots import get_robot
 from vrrt_jax.scene import generate_scene
 
@@ -61,8 +67,6 @@ def default_settings(size: int | None = None) -> DemoSettings:
 
 def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tries: int = 200) -> np.ndarray:
     """A goal at ``distance`` rad from the start, straight-line reachable (C MuJoCo, meshes)."""
-    from vrrt_jax.bench.dataset import mujoco_path_collides, sample_goal_candidates
-
     lo, hi = distance
     for _ in range(tries):
         for q in sample_goal_candidates(robot, rng, 0.5 * (lo + hi), 0.5 * (hi - lo), 8):
@@ -73,13 +77,6 @@ def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tri
 
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
              progress: bool = True, plots: bool = True) -> dict:
-    from vrrt_jax.api import Planner
-    from vrrt_jax.cli import write_plan_outputs
-    from vrrt_jax.render.mujoco import MujocoRenderer
-
-    from vrrt_jax.collision import make_checker
-    from vrrt_jax.planning.validity import start_free_test
-
     robot = get_robot(robot_name)
     settings = default_settings(size)
     rng = np.random.default_rng(seed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 
@@ -16,7 +17,7 @@ class OutputError(OSError):
     """An output path cannot be written."""
 
 
-def _check_writable(path: str, folder: bool = False, name: str | None = None) -> str:
+def check_writable(path: str, folder: bool = False, name: str | None = None) -> str:
     """``path`` can be written: a file, or (``folder``) a folder that is missing or empty.
     ``name`` (e.g. ``"--out"``) starts the error message."""
     path = os.path.normpath(os.fspath(path)) if folder else os.fspath(path)
@@ -47,7 +48,7 @@ def write_atomic(path: str, write, *, folder: bool = False) -> None:
 
     folder: ``write`` makes a folder, which takes the place of a missing or empty ``path``.
     """
-    path = _check_writable(path, folder)
+    path = check_writable(path, folder)
     tmp = _tmp_name(path)
     try:
         write(tmp)
@@ -92,7 +93,7 @@ def check_image_path(path: str, *, mask: bool = False, name: str | None = None) 
         raise OutputError(f"{name + ': ' if name else ''}cannot write {path!r}: masks are written as .png files")
     if not mask and ext not in (".png", ".jpg", ".jpeg"):
         raise OutputError(f"{name + ': ' if name else ''}cannot write {path!r}: use a .png or .jpg file name")
-    _check_writable(path, name=name)
+    check_writable(path, name=name)
 
 
 def write_image(path: str, rgb: np.ndarray) -> None:
@@ -203,3 +204,35 @@ def read_mask(path: str, *, size: tuple[int, int] | None = None, name: str = "ma
     if img.dtype == bool:
         return img.astype(np.float32)
     raise ValueError(f"{name}: expected 8- or 16-bit pixels, got dtype {img.dtype}")
+
+
+def holds_plan(path: str) -> bool:
+    """Whether the folder ``path`` holds the result.json of an earlier ``vrrt plan`` or ``vrrt demo``."""
+    try:
+        with open(os.path.join(path, "result.json")) as f:
+            d = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and {"final_q", "files", "robot"} <= set(d)
+
+
+def check_out_dir(path: str, flag: str = "--out", *, plan: bool = False) -> None:
+    """Fail before any work if the output folder ``path`` cannot be made or written.
+
+    plan: the folder takes a plan's outputs: it must be missing, empty, or
+    hold an earlier plan (whose files are replaced); any other folder's files
+    would be mixed with the plan's.
+    """
+    path = os.path.abspath(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise OutputError(f"{flag}: {path!r} is a file, not a folder")
+    if plan and os.path.isdir(path) and os.listdir(path) and not holds_plan(path):
+        raise OutputError(f"{flag}: {path!r} is not empty and holds no earlier plan (no result.json of vrrt plan); "
+                       "choose a new or empty folder")
+    parent = path
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise OutputError(f"{flag}: {path!r} cannot be created ({parent!r} is a file)")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"{flag}: {parent!r} is not writable")

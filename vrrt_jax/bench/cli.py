@@ -79,7 +79,7 @@ def cmd_make_dataset(args) -> int:
     import dataclasses
 
     from vrrt_jax.bench.dataset import MOTION, POSE, DatasetConfig, make_dataset
-    from vrrt_jax.io import _check_writable
+    from vrrt_jax.io import check_writable
     from vrrt_jax.robots import ROBOT_NAMES
 
     robots = _names(args.robots, "--robots", ROBOT_NAMES) or ROBOT_NAMES
@@ -101,7 +101,7 @@ def cmd_make_dataset(args) -> int:
         raise ValueError(f"--bin-halfwidth must be a positive number (rad), got {args.bin_halfwidth}")
     if any(b - args.bin_halfwidth <= 0 for b in bins):
         raise ValueError(f"--bin-halfwidth ({args.bin_halfwidth}) must be below every bin centre")
-    _check_writable(args.out, folder=True, name="--out")
+    check_writable(args.out, folder=True, name="--out")
     _compile_cache(args.compile_cache)
     config = dataclasses.replace(
         DatasetConfig(), robots=robots, bins=bins, bin_halfwidth=args.bin_halfwidth, tasks_per_bin=args.tasks_per_bin,
@@ -160,7 +160,7 @@ def cmd_run(args) -> int:
 
 def cmd_report(args) -> int:
     from vrrt_jax.bench import report
-    from vrrt_jax.cli import check_out_dir
+    from vrrt_jax.io import check_out_dir
     from vrrt_jax.robots import ROBOT_NAMES
 
     _names(args.ablation_robot, "--ablation-robot", ROBOT_NAMES)

@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 from vrrt_jax.bench.dataset import Task
 from vrrt_jax.bench.methods import Method
 from vrrt_jax.bench.spec import RunSpec
-from vrrt_jax.io import _check_writable, file_sha256, write_text_atomic
+from vrrt_jax.io import check_writable, file_sha256, write_text_atomic
 from vrrt_jax.models import NoShippedModel, shipped_path
 from vrrt_jax.render.objective import planning_raster
 
@@ -74,7 +74,7 @@ class ResultsFile:
         self.path = path
         self.writer = writer
         if writer:
-            _check_writable(path, name="--out")
+            check_writable(path, name="--out")
         self.records = read_results(path)
         self._lines = [json.dumps(r) + "\n" for r in self.records]
         self.done = {(r["task_id"], r["method"], int(r["seed"])): r for r in self.records}
