@@ -67,7 +67,7 @@ def measure(robot_name: str, size: int, batch: int, repeats: int) -> dict:
         "robot": robot_name, "size": size, "batch": batch, "n_gaussians": int(rg.means.shape[0]),
         "raster": {k: v for k, v in vars(raster).items()},
         "loss_grad_vmap_ms": fastest(jax.jit(jax.vmap(loss_grad)), qs, goals),
-        "loss_grad_map_ms": fastest(jax.jit(lambda q, g: jax.lax.map(lambda a: loss_grad(*a), (q, g)))), qs, goals),
+        "loss_grad_map_ms": fastest(jax.jit(lambda q, g: jax.lax.map(lambda a: loss_grad(*a), (q, g))), qs, goals),
         "forward_map_ms": fastest(jax.jit(lambda q: jax.lax.map(forward, q)), qs),
     }
     tiles = jax.jit(jax.vmap(lambda q: prepare_tiles(pose(rg, forward_kinematics(kin, q), camera, raster), camera,
