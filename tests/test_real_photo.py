@@ -12,9 +12,10 @@ Everything goes through ``vrrt camera``, ``vrrt render`` and ``vrrt plan`` as a 
   goal (`docs/real_photo.md` has the numbers).
 
 The planner runs small (a 1,024-node tree, 16 expansions an iteration, 60 iterations) on images
-of at most 96 px. Each plan searches for well under a minute on a 2-core CPU; compiling its
-programs takes longer from a cold cache (see ``docs/real_photo.md``). The compiled programs are
-dropped after each plan, so the module peaks at about one plan's memory, not the sum.
+of at most 96 px. On the 2-core development CPU, shared with other jobs, each plan searched for
+30-100 s, and compiling its programs from a cold cache took 3-7 minutes (``docs/real_photo.md``).
+The compiled programs are dropped after each plan, so the module peaks at about one plan's memory,
+not the sum: 4.6 GB cold, set by the two-view Fetch plan (4.4 GB alone; 1.7 GB from a warm cache).
 """
 
 from __future__ import annotations
