@@ -33,7 +33,8 @@ from vrrt_jax.planning.progress import PlanBar
 from vrrt_jax.metrics import SUCCESS_JOINT_ERROR, is_success  # noqa: F401  (api.SUCCESS_JOINT_ERROR kept)
 from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
-from vrrt_jax.planning.vrrt import STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish, search
+from vrrt_jax.planning.vrrt import (STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish,
+                                    make_problem, search)
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
@@ -178,18 +179,10 @@ class Planner:
         q = self.check_start(q_start, scene)
         objective = visual_goal(self.gaussians, self.kinematics, self.cameras, goal_rgb, background=background, mask=mask,
                                 raster=self.raster)
-        d = self.robot.dof
         if hint is not None:
             hint = self.robot.check_q(hint, "hint", within_limits=False)
-        return Problem(
-            q_start=jnp.asarray(q, jnp.float32),
-            lower=jnp.asarray(self.robot.lower, jnp.float32),
-            upper=jnp.asarray(self.robot.upper, jnp.float32),
-            objective=objective,
-            validity=scene_validity(self.checker, scene, self.robot),
-            hint=jnp.asarray(np.zeros(d) if hint is None else hint, jnp.float32),
-            has_hint=jnp.asarray(hint is not None),
-        )
+        return make_problem(q, self.robot.lower, self.robot.upper, objective,
+                            scene_validity(self.checker, scene, self.robot), hint)
 
     # ------------------------------------------------------------- plan
     def run(self, problem: Problem, *, seed: int = 0, params: PlannerParams | None = None,
