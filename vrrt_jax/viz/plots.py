@@ -13,14 +13,15 @@ import os
 from typing import NamedTuple
 
 import matplotlib
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-import numpy as np  # noqa: E402
+from vrrt_jax.io import write_atomic
+from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, HINT, ROOT
 
-from vrrt_jax.io import write_atomic  # noqa: E402
-from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, HINT, ROOT  # noqa: E402
+# Figures are made as matplotlib.figure.Figure, not through pyplot: they are written to files, and
+# importing this module leaves the user's pyplot backend (a notebook's inline one) alone.
 
 KIND_COLORS = {ROOT: "black", EXPLORE: "tab:red", EXPLOIT: "tab:blue", HINT: "tab:green"}
 
@@ -85,7 +86,6 @@ def pca_2d(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _save(fig, path: str) -> str:
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
-    plt.close(fig)
     return path
 
 
@@ -104,7 +104,8 @@ def plot_tree(t: TreeArrays, path_q: np.ndarray, out: str, *, frontier_size: int
     steps = inertial_steps(t)
     front = frontier_mask(t, frontier_size)
     goal_xy = None if goal_q is None else (np.asarray(goal_q) - mean) @ axes.T
-    fig, panels = plt.subplots(1, 3, figsize=(16, 5.8), layout="constrained")
+    fig = Figure(figsize=(16, 5.8), layout="constrained")
+    panels = fig.subplots(1, 3)
     edges_from = xy[np.clip(t.parent, 0, None)]
     segments = np.stack([edges_from[1:], xy[1:]], axis=1)
 
@@ -175,7 +176,8 @@ def plot_progress(history, iterations: int, out: str, *, title: str = "") -> str
     size = np.asarray(history.tree_size)[:n]
     explored = np.asarray(history.explored)[:n]
     exploited = np.asarray(history.exploited)[:n]
-    fig, (a, s, b) = plt.subplots(1, 3, figsize=(15, 4), layout="constrained")
+    fig = Figure(figsize=(15, 4), layout="constrained")
+    a, s, b = fig.subplots(1, 3)
     a.plot(it, best, color="tab:purple", marker="." if n <= 50 else None)
     finite = best[np.isfinite(best) & (best > 0)]
     if finite.size and finite.max() > 10 * finite.min():
@@ -200,7 +202,8 @@ def plot_progress(history, iterations: int, out: str, *, title: str = "") -> str
 
 def plot_success_by_bin(summary: dict, out: str, *, title: str = "Success rate by distance bin") -> str:
     """``summary[method][bin] -> success rate (%)`` as grouped lines."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for method, bins in summary.items():
         keys = sorted(bins, key=float)
         ax.plot([float(k) for k in keys], [bins[k] for k in keys], marker="o", label=method)
@@ -219,10 +222,11 @@ def plot_success_curves(curves: dict, out: str, *, title: str = "Success rate ag
     optionally with ``paper_sr`` and ``paper_time``: drawn as a marker in the seconds panel.
     One colour per bin, one line style per method.
     """
-    fig, (ax_it, ax_s) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    fig = Figure(figsize=(11, 4.2))
+    ax_it, ax_s = fig.subplots(1, 2, sharey=True)
     bins = sorted({b for _, b in curves}, key=float)
     methods = list(dict.fromkeys(m for m, _ in curves))
-    colours = {b: plt.cm.viridis(i / max(len(bins) - 1, 1)) for i, b in enumerate(bins)}
+    colours = {b: matplotlib.colormaps["viridis"](i / max(len(bins) - 1, 1)) for i, b in enumerate(bins)}
     styles = ["-", "--", ":", "-."]
     for (method, b), c in curves.items():
         style = styles[methods.index(method) % len(styles)]
