@@ -125,6 +125,18 @@ def write_mask(path: str, mask: np.ndarray) -> None:
     write_atomic(path, lambda tmp: iio.imwrite(tmp, img))
 
 
+def _imread(path: str, name: str) -> np.ndarray:
+    """The pixels of the image file ``path``; ``ValueError`` naming ``name`` if missing or unreadable."""
+    import imageio.v3 as iio
+
+    try:
+        return np.asarray(iio.imread(path))
+    except FileNotFoundError:
+        raise ValueError(f"{name}: file {path!r} does not exist") from None
+    except Exception as e:
+        raise ValueError(f"{name}: {path!r} is not a readable image ({e.__class__.__name__})") from None
+
+
 def read_image(path: str, *, size: tuple[int, int] | None = None, name: str = "image") -> np.ndarray:
     """Read an RGB(A) image as [H, W, 3] float32 in [0, 1].
 
@@ -132,14 +144,7 @@ def read_image(path: str, *, size: tuple[int, int] | None = None, name: str = "i
     naming ``name`` for unreadable files, wrong channel counts or a size other
     than ``size`` = (height, width).
     """
-    import imageio.v3 as iio
-
-    try:
-        img = np.asarray(iio.imread(path))
-    except FileNotFoundError:
-        raise ValueError(f"{name}: file {path!r} does not exist") from None
-    except Exception as e:
-        raise ValueError(f"{name}: {path!r} is not a readable image ({e.__class__.__name__})") from None
+    img = _imread(path, name)
     return check_image(img, size=size, name=name)
 
 
@@ -178,14 +183,7 @@ def read_mask(path: str, *, size: tuple[int, int] | None = None, name: str = "ma
     dropped). Raises ``ValueError`` naming ``name`` for unreadable files, a
     colour image, or a size other than ``size`` = (height, width).
     """
-    import imageio.v3 as iio
-
-    try:
-        img = np.asarray(iio.imread(path))
-    except FileNotFoundError:
-        raise ValueError(f"{name}: file {path!r} does not exist") from None
-    except Exception as e:
-        raise ValueError(f"{name}: {path!r} is not a readable image ({e.__class__.__name__})") from None
+    img = _imread(path, name)
     if img.ndim == 3 and img.shape[-1] == 2:  # grey + alpha
         img = img[..., 0]
     if img.ndim == 3 and img.shape[-1] in (3, 4):

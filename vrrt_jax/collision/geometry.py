@@ -44,15 +44,20 @@ def _unit_sphere_cover(n: int = 162) -> np.ndarray:
     return P / inradius
 
 
+def _mesh_vertices(model: mujoco.MjModel, g: int) -> np.ndarray:
+    """[V, 3] vertices of mesh geom ``g`` in its geom frame (m)."""
+    mid = int(model.geom_dataid[g])
+    adr, num = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+    return np.asarray(model.mesh_vert[adr : adr + num], dtype=float)
+
+
 def geom_points(model: mujoco.MjModel, g: int) -> np.ndarray:
     """Points in the body frame whose convex hull contains geom ``g`` (m)."""
     t = int(model.geom_type[g])
     size = model.geom_size[g]
     G = mujoco.mjtGeom
     if t == G.mjGEOM_MESH:
-        mid = int(model.geom_dataid[g])
-        adr, num = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
-        local = np.asarray(model.mesh_vert[adr : adr + num], dtype=float)
+        local = _mesh_vertices(model, g)
     elif t == G.mjGEOM_BOX:
         local = np.array(list(itertools.product(*[(-s, s) for s in size])), dtype=float)
     elif t == G.mjGEOM_SPHERE:
@@ -98,9 +103,7 @@ def geom_surface_points(model: mujoco.MjModel, g: int, n: int = 400, seed: int =
     u = rng.normal(size=(n, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     if t == G.mjGEOM_MESH:
-        mid = int(model.geom_dataid[g])
-        adr, num = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
-        local = np.asarray(model.mesh_vert[adr : adr + num], dtype=float)
+        local = _mesh_vertices(model, g)
     elif t == G.mjGEOM_BOX:
         local = np.array(list(itertools.product(*[(-s, s) for s in size])), dtype=float)
     elif t == G.mjGEOM_SPHERE:
