@@ -27,7 +27,7 @@ from vrrt_jax import io as vio
 from vrrt_jax.camera import Camera, look_at
 from vrrt_jax.cli import main
 from vrrt_jax.render import checkpoint as ckpt
-from vrrt_jax.render import gaussians as G
+from vrrt_jax.render import mesh_init as MI
 from vrrt_jax.render.rasterize import Gaussians, rasterize
 from vrrt_jax.robots import RobotError, builtin, from_mjcf, get_robot
 from vrrt_jax.scene import Box, Scene, SceneError, generate_scene
@@ -74,8 +74,8 @@ def files(tmp_path_factory):
     paths["corrupt.png"] = d / "corrupt.png"
     (d / "corrupt.npz").write_bytes(b"PK\x03\x04 not really a zip")
     paths["corrupt.npz"] = d / "corrupt.npz"
-    paths["ur5e.npz"] = ckpt.save(d / "ur5e.npz", G.init_from_meshes(ur5e, 50, 0), robot=ur5e)
-    paths["panda.npz"] = ckpt.save(d / "panda.npz", G.init_from_meshes(get_robot("panda"), 50, 0),
+    paths["ur5e.npz"] = ckpt.save(d / "ur5e.npz", MI.init_from_meshes(ur5e, 50, 0), robot=ur5e)
+    paths["panda.npz"] = ckpt.save(d / "panda.npz", MI.init_from_meshes(get_robot("panda"), 50, 0),
                                    robot=get_robot("panda"))
     Scene("panda").save(str(d / "panda_scene.json"))
     paths["panda_scene.json"] = d / "panda_scene.json"
@@ -1181,7 +1181,7 @@ def test_cli_bench_run_resume_ties_results_to_the_model_content_and_mujoco_check
     assert len(json.loads((tmp_path / "r.meta.json").read_text())["runs"]) == 2
     # Refitted in place: another model.
     ur5e = get_robot("ur5e")
-    ckpt.save(moved, G.init_from_meshes(ur5e, 50, 1), robot=ur5e)
+    ckpt.save(moved, MI.init_from_meshes(ur5e, 50, 1), robot=ur5e)
     new_sha = file_sha256(moved)
     assert new_sha != sha
     cli_error(capsys, tmp_path, args("--model", f"ur5e={moved}"),

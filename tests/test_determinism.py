@@ -65,13 +65,13 @@ def test_visual_plan_through_the_api_is_deterministic():
 
 def test_seeded_host_side_steps_are_deterministic():
     from vrrt_jax.collision.fitting import _fit_primitives
-    from vrrt_jax.render import gaussians as G
+    from vrrt_jax.render import mesh_init as MI
     from vrrt_jax.scene import generate_scene
 
     robot = get_robot("ur5e")
     assert generate_scene(robot, 5).to_json() == generate_scene(robot, 5).to_json()
     assert generate_scene(robot, 5).to_json() != generate_scene(robot, 6).to_json()
-    a, b, c = G.init_from_meshes(robot, 64, 1), G.init_from_meshes(robot, 64, 1), G.init_from_meshes(robot, 64, 2)
+    a, b, c = MI.init_from_meshes(robot, 64, 1), MI.init_from_meshes(robot, 64, 1), MI.init_from_meshes(robot, 64, 2)
     assert same(a, b) and not same(a, c)
     # Primitive fitting (bypassing its cache) and the random configurations.
     args = (0.005, 0.0025, 3, 0.8, 64, 0.12)

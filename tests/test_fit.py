@@ -20,7 +20,9 @@ import pytest
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.render import checkpoint as ckpt
 from vrrt_jax.render import fit as F
+from vrrt_jax.render import fit_setup
 from vrrt_jax.render import gaussians as G
+from vrrt_jax.render import mesh_init as MI
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import get_robot
@@ -48,7 +50,7 @@ def fitted():
     robot = get_robot("ur5e")
     kin = make_kinematics(robot)
     data = F.make_dataset(robot, CONFIG)
-    init = G.init_from_meshes(
+    init = MI.init_from_meshes(
         robot,
         CONFIG.n_gaussians,
         np.random.default_rng((CONFIG.seed, 0)),
@@ -121,13 +123,13 @@ def test_mujoco_headlight_follows_the_camera():
             r.render(robot.q_start, cam)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                assert F.check_headlight(r, cam)
+                assert fit_setup.check_headlight(r, cam)
 
 
 def test_reseed_keeps_n_and_moves_faint_gaussians_to_the_surface():
     robot = get_robot("fetch")
-    rg = G.init_from_meshes(robot, 64, 0)
-    pool = G.init_from_meshes(robot, 128, 1)
+    rg = MI.init_from_meshes(robot, 64, 0)
+    pool = MI.init_from_meshes(robot, 128, 1)
     faint = np.zeros(64, bool)
     faint[::4] = True
     logits = jnp.where(jnp.asarray(faint), -10.0, rg.opacity_logits)
@@ -233,7 +235,7 @@ def _rewrite(path, out, *, meta_update=None, drop=None, arrays_update=None):
 
 def test_checkpoint_errors(tmp_path):
     robot = get_robot("ur5e")
-    rg = G.init_from_meshes(robot, 50, 0)
+    rg = MI.init_from_meshes(robot, 50, 0)
     good = ckpt.save(tmp_path / "good.npz", rg, {"note": "x"}, robot=robot)
 
     junk = tmp_path / "junk.npz"

@@ -16,6 +16,7 @@ import pytest
 from vrrt_jax.camera import look_at
 from vrrt_jax.kinematics import forward_kinematics, forward_kinematics_numpy, make_kinematics
 from vrrt_jax.render import gaussians as G
+from vrrt_jax.render import mesh_init as MI
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.rasterize import RasterConfig, project_gaussians, quat_to_rotmat
 from vrrt_jax.robots import ROBOT_NAMES, VISUAL_GROUP, get_robot
@@ -45,34 +46,34 @@ def _zoomed_camera(robot, size, fovy=25.0):
 @pytest.mark.parametrize("name", ROBOT_NAMES)
 def test_init_shapes_and_allocation(name):
     robot = get_robot(name)
-    rg = G.init_from_meshes(robot, N, 0, sh_degree=2)
+    rg = MI.init_from_meshes(robot, N, 0, sh_degree=2)
     G.validate(rg)
     assert rg.robot_name == name and rg.num_gaussians == N
     assert rg.sh.shape == (N, 9, 3) and rg.body.dtype == jnp.int32
     model = robot.model
     drawn = [g for g in range(model.ngeom) if model.geom_group[g] == VISUAL_GROUP]
     # Every body with a visible visual geom gets Gaussians.
-    assert set(np.unique(np.asarray(rg.body))) == {int(model.geom_bodyid[g]) for g in drawn if G.geom_rgba(model, g)[3] > 0}
+    assert set(np.unique(np.asarray(rg.body))) == {int(model.geom_bodyid[g]) for g in drawn if MI.geom_rgba(model, g)[3] > 0}
     # Flat along the normal.
     s = np.asarray(rg.scales)
     assert np.all(s[:, 2] < 0.2 * s[:, 0]) and np.allclose(s[:, 0], s[:, 1])
     # Deterministic in the seed.
-    again = G.init_from_meshes(robot, N, 0, sh_degree=2)
+    again = MI.init_from_meshes(robot, N, 0, sh_degree=2)
     np.testing.assert_array_equal(np.asarray(again.means), np.asarray(rg.means))
 
 
 def test_allocation_by_area():
     robot = get_robot("ur5e")
-    meshes = G.visual_meshes(robot)
+    meshes = MI.visual_meshes(robot)
     areas = np.array([m.face_areas.sum() for m in meshes])
-    s = G.sample_surfaces(meshes, 20000, np.random.default_rng(0))
+    s = MI.sample_surfaces(meshes, 20000, np.random.default_rng(0))
     counts = np.array([np.sum(s.geom == m.geom) for m in meshes])
     assert counts.sum() == 20000 and np.all(counts >= 1)
     # One each, the rest by area (largest remainder).
     np.testing.assert_allclose(counts, 1 + (20000 - len(meshes)) * areas / areas.sum(), atol=1.0)
     # Within a geom, area-weighted: the two halves of a box get half each.
-    box = G.SurfaceMesh(*G.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_BOX), np.array([0.3, 0.1, 0.1])), np.ones(4), 1, 0)
-    pts = G.sample_surfaces([box], 4000, np.random.default_rng(1)).points
+    box = MI.SurfaceMesh(*MI.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_BOX), np.array([0.3, 0.1, 0.1])), np.ones(4), 1, 0)
+    pts = MI.sample_surfaces([box], 4000, np.random.default_rng(1)).points
     assert abs(np.mean(pts[:, 0] > 0) - 0.5) < 0.03
     assert abs(np.mean(np.abs(pts[:, 0]) > 0.299) - 2 * 0.04 / (2 * 0.04 + 4 * 0.12)) < 0.02  # end faces
 
@@ -83,7 +84,7 @@ def test_init_points_lie_on_the_visual_surfaces(name):
     (visual group only): it must hit a geom of the Gaussian's body at 5 mm."""
     robot = get_robot(name)
     model = robot.model
-    rg = G.init_from_meshes(robot, N, 1)
+    rg = MI.init_from_meshes(robot, N, 1)
     data = mujoco.MjData(model)
     data.qpos[:] = robot.qpos(robot.q_start, model)
     mujoco.mj_kinematics(model, data)
@@ -116,7 +117,7 @@ def test_init_points_lie_on_the_visual_surfaces(name):
 
 
 def test_primitive_meshes_are_exact_where_flat():
-    box = G.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_BOX), np.array([0.1, 0.2, 0.3]))
+    box = MI.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_BOX), np.array([0.1, 0.2, 0.3]))
     v, f, _ = box
     area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=-1).sum()
     np.testing.assert_allclose(area, 8 * (0.1 * 0.2 + 0.2 * 0.3 + 0.1 * 0.3), rtol=1e-9)
@@ -125,13 +126,13 @@ def test_primitive_meshes_are_exact_where_flat():
         (mujoco.mjtGeom.mjGEOM_CAPSULE, [0.05, 0.1, 0], 4 * np.pi * 0.0025 + 2 * np.pi * 0.05 * 0.2),
         (mujoco.mjtGeom.mjGEOM_CYLINDER, [0.05, 0.1, 0], 2 * np.pi * 0.0025 + 2 * np.pi * 0.05 * 0.2),
     ):
-        v, f, nrm = G.primitive_mesh(int(t), np.array(size, float))
+        v, f, nrm = MI.primitive_mesh(int(t), np.array(size, float))
         area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=-1).sum()
         np.testing.assert_allclose(area, exact, rtol=0.03)
         # Faces wind outward (their normal agrees with the vertex normals).
         fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         assert np.all(np.sum(fn * nrm[f].mean(axis=1), axis=-1) > 0)
-    assert G.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_PLANE), np.ones(3)) is None
+    assert MI.primitive_mesh(int(mujoco.mjtGeom.mjGEOM_PLANE), np.ones(3)) is None
 
 
 @pytest.mark.parametrize("name", ROBOT_NAMES)
@@ -140,13 +141,13 @@ def test_init_colours_match_materials(name):
     the degree-0 term is the colour under ambient light alone."""
     robot = get_robot(name)
     model = robot.model
-    rg = G.init_from_meshes(robot, N, 2, sh_degree=1)
+    rg = MI.init_from_meshes(robot, N, 2, sh_degree=1)
     amb = np.asarray(model.vis.headlight.ambient)
-    dc = G._C0 * np.asarray(rg.sh[:, 0]) + 0.5
+    dc = G.SH_C0 * np.asarray(rg.sh[:, 0]) + 0.5
     body = np.asarray(rg.body)
     for i in range(N):
         geoms = [g for g in range(model.ngeom) if model.geom_group[g] == VISUAL_GROUP and model.geom_bodyid[g] == body[i]]
-        cands = np.stack([G.geom_rgba(model, g)[:3] * amb for g in geoms])
+        cands = np.stack([MI.geom_rgba(model, g)[:3] * amb for g in geoms])
         assert np.min(np.abs(cands - dc[i]).max(axis=-1)) < 1e-5
     # MuJoCo's rule: a non-default geom rgba beats the material (Fetch's blue links).
     if name == "fetch":
@@ -159,7 +160,7 @@ def test_init_colours_match_materials(name):
 def test_shading_harmonics_reproduce_the_headlight():
     rgba = np.array([[0.2, 0.5, 0.9, 1.0]])
     n = np.array([[0.0, 0.6, 0.8]])
-    sh = jnp.asarray(G.shading_sh(rgba, n, [0.35] * 3, [0.65] * 3, 2), jnp.float32)
+    sh = jnp.asarray(MI.shading_sh(rgba, n, [0.35] * 3, [0.65] * 3, 2), jnp.float32)
     rng = np.random.default_rng(0)
     d = rng.normal(size=(64, 3))
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
@@ -176,7 +177,7 @@ def test_shading_harmonics_reproduce_the_headlight():
 @pytest.mark.parametrize("name", ROBOT_NAMES)
 def test_pose_matches_mujoco_body_poses(name, kins):
     robot = get_robot(name)
-    rg = G.init_from_meshes(robot, N, 3)
+    rg = MI.init_from_meshes(robot, N, 3)
     cam = robot.camera(32)
     q = robot.random_q(np.random.default_rng(4))
     g = jax.jit(lambda rg, q, cam: G.pose(rg, forward_kinematics(kins[name], q), cam))(rg, jnp.asarray(q, jnp.float32), cam)
@@ -200,7 +201,7 @@ def test_colour_follows_the_body_frame(kins):
     q = jnp.asarray(robot.q_start, jnp.float32)
     j0 = robot.joint_names.index("shoulder_pan_joint")
     for mode in G.VIEW_DIRS:
-        rg = G.init_from_meshes(robot, 200, 5, sh_degree=2, view_dir=mode)
+        rg = MI.init_from_meshes(robot, 200, 5, sh_degree=2, view_dir=mode)
         rg = rg.replace(sh=rg.sh + 0.3 * jax.random.normal(jax.random.PRNGKey(0), rg.sh.shape))
         eye, target = np.array(robot.camera_eye), np.array(robot.camera_target)
         a = 0.7
@@ -222,7 +223,7 @@ def test_antialias_compensation_matches_the_rasterizer_projection(kins):
     """sqrt(det S / det(S + eps I)) with S the rasterizer's own 2D covariance
     (recovered from its conics), and ``antialiased`` scales only opacities."""
     robot = get_robot("panda")
-    rg = G.init_from_meshes(robot, 200, 0, antialiased=True)
+    rg = MI.init_from_meshes(robot, 200, 0, antialiased=True)
     cfg = RasterConfig()
     cam = robot.camera(64)
     poses = forward_kinematics(kins["panda"], jnp.asarray(robot.q_start, jnp.float32))
@@ -247,7 +248,7 @@ def test_pose_is_nan_safe(kins):
     """A Gaussian at the camera centre (``"ray"``) or with a zero quaternion stays finite."""
     robot = get_robot("ur5e")
     kin = kins["ur5e"]
-    rg = G.init_from_meshes(robot, 16, 0, view_dir="ray")
+    rg = MI.init_from_meshes(robot, 16, 0, view_dir="ray")
     cam = robot.camera(32)
     poses = forward_kinematics(kin, jnp.asarray(robot.q_start, jnp.float32))
     b = int(rg.body[0])
@@ -272,7 +273,7 @@ def test_pose_is_nan_safe(kins):
 def test_initial_silhouette_overlaps_mujoco(name, kins):
     robot = get_robot(name)
     size = 64
-    rg = G.init_from_meshes(robot, 500, 0)
+    rg = MI.init_from_meshes(robot, 500, 0)
     cam = _zoomed_camera(robot, size)
     render = jax.jit(G.render_q, static_argnames="config")
     rng = np.random.default_rng(7)
@@ -292,7 +293,7 @@ def smooth_problem(kins):
     """UR5e, large soft Gaussians, a MuJoCo goal at 64^2, q 0.1 rad off."""
     robot = get_robot("ur5e")
     kin = kins["ur5e"]
-    rg = G.init_from_meshes(robot, 300, 0)
+    rg = MI.init_from_meshes(robot, 300, 0)
     rg = rg.replace(log_scales=rg.log_scales + jnp.log(2.0), opacity_logits=jnp.zeros_like(rg.opacity_logits))
     cam = _zoomed_camera(robot, 64, fovy=30.0)
     cfg = RasterConfig(max_gaussians_per_tile=512)

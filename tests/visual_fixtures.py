@@ -25,10 +25,10 @@ N_GAUSSIANS = 48
 def tiny_planner():
     """(robot, Gaussians, Planner)."""
     from vrrt_jax.api import Planner
-    from vrrt_jax.render import gaussians as G
+    from vrrt_jax.render import mesh_init as MI
 
     robot = get_robot("ur5e")
-    rg = G.init_from_meshes(robot, N_GAUSSIANS, 0)
+    rg = MI.init_from_meshes(robot, N_GAUSSIANS, 0)
     config = PlannerConfig(capacity=64, batch_size=4, frontier_size=16, history_length=8, shortcut_attempts=5,
                            shortcut_points=16, rewire_neighbours=4)
     return robot, rg, Planner(robot, rg, size=SIZE, config=config, params=PlannerParams(max_iterations=6))
