@@ -69,7 +69,7 @@ def gradient_trials(robot: Robot, gaussians, n_trials: int, settings: GradientTr
 
     @jax.jit
     def descend(q0, q_goal, objective):  # objective: a VisualGoal pytree (one compile for all trials)
-        run = descent.descend(objective.value_and_grad, objective.value, opt, q0, lower, upper, settings.steps)
+        run = descent.descend(objective.value_and_grad, opt, q0, lower, upper, settings.steps)
         return run.q, run.loss, objective.value(q_goal)  # the last iterate, not the best: plain Adam
 
     finals, final_loss, goal_loss = [], [], []

@@ -39,7 +39,8 @@ class Descent(NamedTuple):
 
     q, loss: the last iterate and its loss; loss0: the loss at the start;
     best_q, best_loss: the lowest-loss iterate of all ``steps + 1`` (the start
-    and the last included; the earliest on ties).
+    and the last included; the earliest on ties); losses: [steps + 1] the loss
+    of every iterate.
     """
 
     q: jax.Array
@@ -47,30 +48,33 @@ class Descent(NamedTuple):
     loss0: jax.Array
     best_q: jax.Array
     best_loss: jax.Array
+    losses: jax.Array
 
 
-def descend(value_and_grad: Callable, value: Callable, opt: optax.GradientTransformation, q0: jax.Array,
-            lower: jax.Array, upper: jax.Array, steps: int) -> Descent:
+def descend(value_and_grad: Callable, opt: optax.GradientTransformation, q0: jax.Array, lower: jax.Array,
+            upper: jax.Array, steps: int) -> Descent:
     """``steps`` (static) projected steps from ``q0`` [d] on a loss.
+
+    The loss of every iterate, the start and the last included, comes from the
+    one ``value_and_grad`` in the scan's body (the last trip's step is not
+    taken), so the loss is traced and compiled once: a render's forward and
+    backward are most of the program.
 
     Args:
       value_and_grad: q -> (loss [], gradient [d]).
-      value: q -> loss [] (the same loss; evaluates the start and the last iterate).
       opt: the transformation (``adam``).
       lower, upper: [d] joint limits.
     """
     def step(carry, _):
-        q, state, best_q, best_loss = carry
+        q, state, best_q, best_loss, _ = carry
         loss, grad = value_and_grad(q)
         better = loss < best_loss
         best_q = jnp.where(better, q, best_q)
         best_loss = jnp.where(better, loss, best_loss)
-        q, state = projected_step(opt, grad, state, q, lower, upper)
-        return (q, state, best_q, best_loss), None
+        q_next, state = projected_step(opt, grad, state, q, lower, upper)
+        return (q_next, state, best_q, best_loss, q), loss
 
-    loss0 = value(q0)
-    (q, _, best_q, best_loss), _ = jax.lax.scan(step, (q0, opt.init(q0), q0, loss0), None, length=steps)
-    last_loss = value(q)
-    best_q = jnp.where(last_loss < best_loss, q, best_q)
-    best_loss = jnp.minimum(last_loss, best_loss)
-    return Descent(q=q, loss=last_loss, loss0=loss0, best_q=best_q, best_loss=best_loss)
+    init = (q0, opt.init(q0), q0, jnp.asarray(jnp.inf, jnp.result_type(float)), q0)
+    (_, _, best_q, best_loss, q), losses = jax.lax.scan(step, init, None, length=steps + 1)
+    best_loss = jnp.where(best_loss == jnp.inf, losses[0], best_loss)  # no finite loss: the start's, as it was
+    return Descent(q=q, loss=losses[-1], loss0=losses[0], best_q=best_q, best_loss=best_loss, losses=losses)

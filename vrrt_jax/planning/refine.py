@@ -102,7 +102,7 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Pol
 
     Pure and jit-able with ``config`` static.
     """
-    run = descent.descend(objective.value_and_grad, objective.value, descent.adam(config.learning_rate), q0,
+    run = descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), q0,
                           validity.lower, validity.upper, config.steps)
     loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
