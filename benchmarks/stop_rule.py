@@ -34,7 +34,7 @@ from vrrt_jax.bench.results import read_results
 from vrrt_jax.bench.stamp import markdown_table, stamp, write_results
 from vrrt_jax.planning.stopping import PAPER_STOP
 
-TOLERANCES = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+TOLERANCES = (0.0001, 0.0003, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
 
 def evaluate(records, tolerances, patience):
@@ -47,12 +47,13 @@ def evaluate(records, tolerances, patience):
     for method, rs in sorted(by_method.items()):
         full = {"sr": 100.0 * np.mean([r["success"] for r in rs]), "iteration": float(np.mean([r["iterations"] for r in rs])),
                 "seconds": float(np.mean([r["iterations"] * (r.get("seconds_per_iteration") or 0.0) for r in rs])),
-                "n": len(rs)}
+                "n": len(rs), "error": float(np.median([r["mean_joint_error"] for r in rs]))}
 
         def summary(replays):
             return {"sr": 100.0 * np.mean([x["success"] for x in replays]),
                     "iteration": float(np.mean([x["iteration"] for x in replays])),
                     "seconds": float(np.mean([x["seconds"] for x in replays])),
+                    "error": float(np.median([x["error"] for x in replays])),
                     "fired": int(sum(x["iteration"] < r["iterations"] for x, r in zip(replays, rs))),
                     "n_success": int(sum(x["success"] for x in replays))}
 
@@ -63,8 +64,12 @@ def evaluate(records, tolerances, patience):
     return out
 
 
-def choose(results, tolerances, max_loss):
-    """The largest tolerance losing at most ``max_loss`` successes (summed over methods) to the full budget."""
+def choose(results, tolerances, max_loss, min_successes):
+    """The largest tolerance losing at most ``max_loss`` successes (summed over methods) to the full budget;
+    None if the full budget succeeds on fewer than ``min_successes`` tasks (then losing or not losing a
+    success or two says nothing about when the search stalls)."""
+    if sum(m["full"]["n_success"] for m in results.values()) < min_successes:
+        return None
     ok = []
     for t in tolerances:
         lost = sum(m["full"]["n_success"] - m["relative"][str(t)]["n_success"] for m in results.values())
@@ -79,6 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--patience", type=int, default=100)
     p.add_argument("--tolerances", default=",".join(map(str, TOLERANCES)))
     p.add_argument("--max-loss", type=int, default=2, help="successes the chosen tolerance may lose, all methods")
+    p.add_argument("--min-successes", type=int, default=5,
+                   help="choose nothing unless the full budget succeeds on at least this many tasks, all methods")
     p.add_argument("--tag", default="")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = p.parse_args(argv)
@@ -87,33 +94,36 @@ def main(argv=None) -> int:
     results = evaluate(records, tolerances, args.patience)
     if not results:
         raise SystemExit("no replayable records (run with --set stop_tolerance=-1)")
-    chosen = choose(results, tolerances, args.max_loss)
+    chosen = choose(results, tolerances, args.max_loss, args.min_successes)
     devices = sorted({str(r.get("device")) for r in records})
     sizes = sorted({int(r.get("image_size", 0)) for r in records})
     tasks = sorted({r["task_id"] for r in records})
     meta = stamp({"results": [os.path.relpath(f) for f in args.results], "patience": args.patience,
-                  "tolerances": tolerances, "max_loss": args.max_loss, "record_devices": devices,
+                  "tolerances": tolerances, "max_loss": args.max_loss, "min_successes": args.min_successes, "record_devices": devices,
                   "image_sizes": sizes, "tasks": tasks})
     rows = []
     for method, m in results.items():
         f = m["full"]
         rows.append([method, "full budget (rule off)", f["n"], f"{f['sr']:.1f}", f"{f['iteration']:.0f}",
-                     f"{f['seconds']:.2f}", "–"])
+                     f"{f['seconds']:.2f}", f"{f['error']:.3f}", "–"])
         for t in tolerances:
             x = m["relative"][str(t)]
             mark = " **(chosen)**" if t == chosen else ""
             rows.append(["", f"relative {t:g}{mark}", f["n"], f"{x['sr']:.1f}", f"{x['iteration']:.0f}",
-                         f"{x['seconds']:.2f}", x["fired"]])
+                         f"{x['seconds']:.2f}", f"{x['error']:.3f}", x["fired"]])
         x = m["paper"]
         rows.append(["", "paper: absolute 1e-4", f["n"], f"{x['sr']:.1f}", f"{x['iteration']:.0f}", f"{x['seconds']:.2f}",
-                     x["fired"]])
+                     f"{x['error']:.3f}", x["fired"]])
     md = ("# Stop rule: tolerance chosen on runs grown with the rule off\n\n"
           + f"Records: {', '.join(meta['settings']['results'])} ({len(tasks)} tasks; devices {', '.join(devices)}; "
             f"image size {', '.join(map(str, sizes))}). Replayed with patience {args.patience} "
             "(`benchmarks/stop_rule.py`, `bench.anytime.replay_stop`); seconds are amortised per task.\n\n"
-          + markdown_table(["method", "rule", "tasks", "SR (%)", "mean stop iteration", "mean seconds", "fired"], rows)
-          + f"\nChosen: relative tolerance **{chosen:g}** (the largest losing at most {args.max_loss} successes, all "
-            "methods together, against the full budget).\n")
+          + markdown_table(["method", "rule", "tasks", "SR (%)", "mean stop iteration", "mean seconds",
+                           "median error (rad)", "fired"], rows)
+          + (f"\nChosen: relative tolerance **{chosen:g}** (the largest losing at most {args.max_loss} successes, all "
+             "methods together, against the full budget).\n" if chosen is not None else
+             f"\nNothing chosen: the full budget succeeds on fewer than {args.min_successes} of these tasks (all methods "
+             "together), too few for the successes a rule keeps or loses to say when the search stalls.\n"))
     stem = os.path.join(args.out, "stop_rule" + (f"_{args.tag}" if args.tag else ""))
     write_results(stem, {**meta, "results": results, "chosen": chosen}, md)
     print(md)
