@@ -1,4 +1,4 @@
-"""Batched MJX forward kinematics: configurations per second per robot.
+"""Batched forward kinematics (``vrrt_jax.kinematics``): configurations per second per robot.
 
     python benchmarks/bench_kinematics.py [--batches 1,32,256,4096] [--out benchmarks/results]
 
@@ -62,7 +62,7 @@ def main(argv=None):
             rows.append([name, b, f"{1e6 * dt / b:.2f}", f"{b / dt:,.0f}", f"{compile_s:.1f}"])
     meta = stamp({"batches": batches})
     stem = os.path.join(args.out, f"kinematics_{device_name()}_jax{jax.__version__}")
-    md = "# MJX forward kinematics\n\n" + markdown_stamp(meta) + "\n" + markdown_table(
+    md = "# Forward kinematics\n\n" + markdown_stamp(meta) + "\n" + markdown_table(
         ["robot", "batch", "µs / config", "configs / s", "compile s"], rows)
     write_results(stem, {**meta, "results": results}, md)
     print(md)

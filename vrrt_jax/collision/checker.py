@@ -25,6 +25,7 @@ from vrrt_jax.collision.fitting import Primitives, fit_primitives
 from vrrt_jax.collision.geometry import CollisionError
 from vrrt_jax.collision.pairs import ROBOT_EXCLUDES, PairInfo, candidate_self_pairs, structural_pairs
 from vrrt_jax.collision.spec import contact_rows, geom_kinds, planning_spec, static_geometry
+from vrrt_jax.kinematics import Kinematics, kinematics_of_model
 from vrrt_jax.robots import Robot, get_robot
 from vrrt_jax.robots.robot import joint_qpos_addresses
 from vrrt_jax.scene import obstacle_geom_ids
@@ -98,7 +99,8 @@ class CollisionChecker:
     Attributes (arrays):
       model_leaves: leaves of the planning ``mjx.Model`` (``checker.model``):
         capsules and spheres of the moving bodies, box slots on a mocap body.
-      qpos0: [nq] the model's ``qpos0``; the planning joints are written into it.
+      kinematics: the planning model's kinematic tree (``kinematics.Kinematics``;
+        its ``qpos0`` holds the joints that are not planned).
       sphere_grow: [ngeom, 3] 1 in the radius column of spheres (the MJX path
         grows them by ``margin``).
       static_hulls: world-frame hulls of the world-welded geoms, concatenated:
@@ -111,7 +113,7 @@ class CollisionChecker:
     """
 
     model_leaves: tuple
-    qpos0: jax.Array
+    kinematics: Kinematics
     sphere_grow: jax.Array
     static_hulls: tuple
     static_plane_normals: jax.Array
@@ -154,7 +156,7 @@ class CollisionChecker:
 jax.tree_util.register_dataclass(
     CollisionChecker,
     data_fields=[
-        "model_leaves", "qpos0", "sphere_grow", "static_hulls", "static_plane_normals", "static_plane_offsets",
+        "model_leaves", "kinematics", "sphere_grow", "static_hulls", "static_plane_normals", "static_plane_offsets",
     ],
     meta_fields=["info"],
 )
@@ -330,7 +332,7 @@ def _build(robot, prims, n_slots, margin, backend, checked, excluded, max_pairs)
     )
     return CollisionChecker(
         model_leaves=tuple(jax.tree_util.tree_leaves(m)),
-        qpos0=f32(mj.qpos0),
+        kinematics=kinematics_of_model(mj, robot.joint_names),
         sphere_grow=f32(grow),
         static_hulls=static["hulls"],
         static_plane_normals=f32(static["plane_normals"]),

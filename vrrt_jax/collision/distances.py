@@ -29,19 +29,6 @@ def normalize_quat(q: jax.Array) -> jax.Array:
     return jnp.where(ok, q / jnp.where(ok, n[..., None], 1.0), ident)
 
 
-def quat_mat(q: jax.Array) -> jax.Array:
-    """[..., 3, 3] rotation matrices of unit quaternions [..., 4] (w, x, y, z)."""
-    w, x, y, z = (q[..., i] for i in range(4))
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
 def segment_segment(p0, p1, q0, q1):
     """Distance between segments p0-p1 and q0-q1 (batched [..., 3], m); NaN-safe."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0

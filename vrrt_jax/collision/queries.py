@@ -30,9 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from vrrt_jax.collision.checker import CollisionChecker
-from vrrt_jax.collision.distances import box_sdf, capsule_capsule_rows, normalize_quat, quat_mat, safe_norm, static_rows
+from vrrt_jax.collision.distances import box_sdf, capsule_capsule_rows, normalize_quat, safe_norm, static_rows
 from vrrt_jax.collision.geometry import CollisionError
 from vrrt_jax.collision.spec import mjx_contact
+from vrrt_jax.kinematics import forward_kinematics, full_qpos, quat_to_mat
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -71,19 +72,29 @@ def with_boxes(checker: CollisionChecker, boxes) -> mjx.Model:
 
 
 def forward(checker: CollisionChecker, q: jax.Array, boxes) -> tuple[mjx.Model, mjx.Data]:
-    """MJX kinematics of the planning model at ``q`` [d] with ``boxes``.
+    """The planning model posed at ``q`` [d] with ``boxes``, for MJX's collision functions.
 
+    Body poses come from ``kinematics.forward_kinematics`` and each geom's
+    pose from its body's, as MuJoCo composes them (``mjx.kinematics`` would
+    compute the same, at several times the cost to trace and compile).
     Returns the model with the boxes written in and the posed data
-    (``geom_xpos`` [ngeom,3], ``geom_xmat`` [ngeom,3,3], world frame, m).
+    (``xpos``, ``xquat``, ``xmat``, ``geom_xpos`` [ngeom,3], ``geom_xmat``
+    [ngeom,3,3], world frame, m).
     """
     q = jnp.asarray(q, dtype=jnp.float32)
     if q.shape != (checker.dof,):
         raise CollisionError(f"q must have shape ({checker.dof},) for {checker.info.robot}, got {q.shape}")
     m = with_boxes(checker, boxes)
-    d = mjx.make_data(m, device=jax.local_devices()[0])
-    qpos = checker.qpos0.at[np.asarray(checker.info.qpos_adr)].set(q)
-    d = d.replace(qpos=qpos, mocap_pos=jnp.zeros_like(d.mocap_pos), mocap_quat=jnp.zeros_like(d.mocap_quat).at[:, 0].set(1.0))
-    return m, mjx.kinematics(m, d)
+    poses = forward_kinematics(checker.kinematics, q)
+    body = np.asarray(checker.info.mj_model.geom_bodyid)
+    rot = poses.rot[body]
+    highest = jax.lax.Precision.HIGHEST  # not TF32 on GPUs: about a millimetre at a metre's reach
+    geom_xpos = poses.pos[body] + jnp.einsum("gij,gj->gi", rot, m.geom_pos, precision=highest)
+    geom_xmat = jnp.einsum("gij,gjk->gik", rot, quat_to_mat(m.geom_quat), precision=highest)
+    d = mjx.make_data(m, device=jax.local_devices()[0]).replace(
+        qpos=full_qpos(checker.kinematics, q), xpos=poses.pos, xquat=poses.quat, xmat=poses.rot, geom_xpos=geom_xpos,
+        geom_xmat=geom_xmat)
+    return m, d
 
 
 def _rows_mjx(checker: CollisionChecker, m: mjx.Model, d: mjx.Data) -> jax.Array:
@@ -135,7 +146,7 @@ def _static_obstacle_rows(checker: CollisionChecker, boxes) -> jax.Array:
         return jnp.zeros((0,))
     pos, half, quat = _boxes(checker, boxes)
     B = pos.shape[0]
-    R = quat_mat(quat)  # [B, 3, 3], columns are the box axes
+    R = quat_to_mat(quat)  # [B, 3, 3], columns are the box axes
     Rflat = jnp.transpose(R, (1, 0, 2)).reshape(3, 3 * B)  # [3, B*3]
 
     def box_range(n):  # directions n [A, 3] -> box (min, max) along each: [A, B]

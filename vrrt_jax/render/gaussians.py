@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vrrt_jax.camera import Camera
-from vrrt_jax.kinematics import BodyPoses, Kinematics, forward_kinematics
+from vrrt_jax.kinematics import BodyPoses, Kinematics, forward_kinematics, quat_mul
 from vrrt_jax.render.rasterize import Gaussians, RasterConfig, RenderOutput, quat_to_rotmat, rasterize
 
 VIEW_DIRS = ("axis", "ray")
@@ -112,22 +112,7 @@ def eval_sh(degree: int, sh: jax.Array, dirs: jax.Array) -> jax.Array:
 
 
 # ---------------------------------------------------------------------------
-# Quaternions (w, x, y, z).
-
-
-def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Hamilton product [..., 4] of quaternions [..., 4] (w, x, y, z)."""
-    aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
-    bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+# Vectors.
 
 
 def _safe_normalize(v: jax.Array, eps: float = 1e-12) -> jax.Array:
