@@ -6,10 +6,21 @@ User errors raise ``ValueError`` with a message naming the argument; the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import sys
+
+import jax
+
+from vrrt_jax.bench import report
+from vrrt_jax.bench.dataset import BINS, MOTION, POSE, DatasetConfig, make_dataset
+from vrrt_jax.bench.distributed import initialize_from_env
+from vrrt_jax.bench.methods import GROUPS, METHODS, parse_overrides, resolve_methods
+from vrrt_jax.bench.runner import RunSpec, run
+from vrrt_jax.io import check_out_dir, check_writable, write_text_atomic
+from vrrt_jax.robots import ROBOT_NAMES
 
 
 def _floats(text: str, name: str) -> tuple[float, ...]:
@@ -48,8 +59,6 @@ def _names(text: str | None, name: str, known=None) -> tuple[str, ...] | None:
 
 
 def _models(items) -> dict[str, str]:
-    from vrrt_jax.robots import ROBOT_NAMES
-
     out = {}
     for item in items or ():
         if "=" not in item:
@@ -65,8 +74,6 @@ def _models(items) -> dict[str, str]:
 
 def _compile_cache(path: str | None) -> None:
     if path:
-        import jax
-
         os.makedirs(path, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -76,12 +83,6 @@ def _compile_cache(path: str | None) -> None:
 
 
 def cmd_make_dataset(args) -> int:
-    import dataclasses
-
-    from vrrt_jax.bench.dataset import MOTION, POSE, DatasetConfig, make_dataset
-    from vrrt_jax.io import check_writable
-    from vrrt_jax.robots import ROBOT_NAMES
-
     robots = _names(args.robots, "--robots", ROBOT_NAMES) or ROBOT_NAMES
     kinds = _names(args.kinds, "--kinds", (MOTION, POSE))
     bins = _floats(args.bins, "--bins")
@@ -116,13 +117,7 @@ def cmd_make_dataset(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from vrrt_jax.bench.methods import parse_overrides, resolve_methods
-    from vrrt_jax.bench.runner import RunSpec, run
-    from vrrt_jax.robots import ROBOT_NAMES
-
     if args.distributed:
-        from vrrt_jax.bench.distributed import initialize_from_env
-
         initialize_from_env()
     _compile_cache(args.compile_cache)
     overrides = parse_overrides(args.set)
@@ -159,10 +154,6 @@ def cmd_run(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from vrrt_jax.bench import report
-    from vrrt_jax.io import check_out_dir
-    from vrrt_jax.robots import ROBOT_NAMES
-
     _names(args.ablation_robot, "--ablation-robot", ROBOT_NAMES)
     if args.out:
         check_out_dir(args.out)
@@ -172,8 +163,6 @@ def cmd_report(args) -> int:
         return 0
     text = report.build_report(records, notes, ablation_robot=args.ablation_robot)
     if args.out:
-        from vrrt_jax.io import write_text_atomic
-
         os.makedirs(args.out, exist_ok=True)
         write_text_atomic(os.path.join(args.out, "report.md"), text)
         files = [os.path.join(args.out, "report.md")]
@@ -191,9 +180,6 @@ def cmd_report(args) -> int:
 
 def register(sub) -> None:
     """Add ``bench`` and its subcommands to the ``vrrt`` subparsers."""
-    from vrrt_jax.bench.dataset import BINS
-    from vrrt_jax.bench.methods import GROUPS
-
     bench = sub.add_parser("bench", help="benchmark: make-dataset, run, report (the paper's tables)")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
 
@@ -265,8 +251,6 @@ def register(sub) -> None:
 
 
 def cmd_methods(args) -> int:
-    from vrrt_jax.bench.methods import GROUPS, METHODS
-
     if args.json:
         print(json.dumps({"methods": {n: m.settings() for n, m in METHODS.items()}, "groups": GROUPS}))
         return 0
