@@ -52,7 +52,7 @@ from vrrt_jax.robots import Robot, get_robot  # noqa: E402
 from vrrt_jax.robots.mjcf import from_mjcf  # noqa: E402
 from vrrt_jax.scene import Box, Scene, generate_scene  # noqa: E402
 
-__version__ = "0.1.0"
+from vrrt_jax._version import __version__  # noqa: E402
 
 __all__ = [
     "Box", "Camera", "CollisionChecker", "Gaussians", "PlanOutput", "PlanResult", "Planner", "PlannerConfig",

@@ -24,7 +24,10 @@ import re
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
+
+from vrrt_jax.io import write_text_atomic
 
 MAX_SIZE = 4096  # px, the largest image side (as ``vrrt_jax.io`` reads images)
 
@@ -173,8 +176,6 @@ class Camera:
 
     def save(self, path, T_world_base=None) -> None:
         """Write a camera file (JSON, atomically); ``T_world_base`` as in ``to_json``."""
-        from vrrt_jax.io import write_text_atomic
-
         text = json.dumps(self.to_json(T_world_base), indent=2)
         # one matrix row a line
         text = re.sub(r"\[\s+([^\[\]]+?)\s+\]", lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]",
@@ -402,8 +403,6 @@ def from_mujoco(model, data, camera: int | str, width: int = 480, height: int = 
     ``mj_forward`` (or ``mj_kinematics`` then ``mj_camlight``) must have run so
     ``data.cam_xpos`` and ``data.cam_xmat`` are current.
     """
-    import mujoco
-
     cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if cam_id < 0 or cam_id >= model.ncam:
         raise ValueError(f"from_mujoco: no camera {camera!r} in the model")
@@ -431,8 +430,6 @@ def mujoco_pose(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     R_world_cam = T[:3, :3].T
     eye = -R_world_cam @ T[:3, 3]
     R_world_mjcam = R_world_cam @ _R_MJCAM_CVCAM
-    import mujoco
-
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, R_world_mjcam.reshape(-1))
     return eye, quat

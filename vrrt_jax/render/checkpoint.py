@@ -32,6 +32,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from vrrt_jax._version import __version__
 from vrrt_jax.render.gaussians import PARAM_NAMES, VIEW_DIRS, RobotGaussians, num_sh_bases
 from vrrt_jax.robots import Robot
 
@@ -43,15 +44,6 @@ _META_KEY = "meta"
 
 class CheckpointError(ValueError):
     """A file is not a usable robot-Gaussians checkpoint."""
-
-
-def _vrrt_version() -> str:
-    try:
-        import vrrt_jax  # at call time: the package may still be importing this module
-
-        return str(vrrt_jax.__version__)
-    except Exception:  # pragma: no cover
-        return "unknown"
 
 
 def _jsonable(x: Any) -> Any:
@@ -100,7 +92,7 @@ def save(path: str | os.PathLike, rg: RobotGaussians, meta: dict | None = None, 
         view_dir=rg.view_dir,
         antialiased=bool(rg.antialiased),
         n_gaussians=int(rg.num_gaussians),
-        vrrt_jax_version=_vrrt_version(),
+        vrrt_jax_version=__version__,
     )
     if robot is not None:
         info.setdefault("robot_source", robot.source)
