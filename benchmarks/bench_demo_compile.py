@@ -3,10 +3,12 @@
     python benchmarks/bench_demo_compile.py [--robot panda] [--tag _before]
 
 The demo's ``Planner`` (embedded CPU or GPU defaults, polish included) builds
-four programs: the search, the finish, the final path check and the polish.
+five programs (``api._PROGRAMS``): the search's start and its chunk of
+iterations, the path, the final path check and the polish.
 ``Planner.compile`` traces each and compiles it on a worker thread; here they
-are traced and compiled one after the other, with no persistent cache, so each
-one's seconds and StableHLO size show where a cold demo's compile time goes.
+are traced and compiled one after the other, with no persistent cache and no
+kept executables, so each one's seconds and StableHLO size show where a cold
+demo's compile time goes.
 Writes ``benchmarks/results/demo_compile_<device><tag>.json`` and ``.md``.
 """
 
@@ -21,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import vrrt_jax  # noqa: F401
-from vrrt_jax.api import Planner
+from vrrt_jax.api import _PROGRAMS, Planner
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.collision import make_checker
 from vrrt_jax.demo import default_settings
@@ -35,29 +37,31 @@ def measure(robot_name: str) -> list[dict]:
                       refine_size=s.refine_size)
     goal = np.ones((s.goal_size, s.goal_size, 3), np.float32)
     problem, fine = planner._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
-    key, config, where = jax.random.key(0), planner._config(False), problem.q_start.sharding
+    key, params, where = jax.random.key(0), s.params.as_arrays(), problem.q_start.sharding
     placed = lambda shapes: jax.tree.map(  # noqa: E731  (as Planner._compile places them)
         lambda z: jax.ShapeDtypeStruct(z.shape, z.dtype, sharding=where), shapes)
+    scalar = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
     rows = []
 
-    def timed(name, lower):
+    def timed(name, *args):
+        static = (planner.config, planner.refine) if name == "refine" else () if name == "path_free" else (
+            planner.config,)
         t0 = time.perf_counter()
-        lowered = lower()
+        lowered = _PROGRAMS[name].lower(*static, *args)
         t1 = time.perf_counter()
         lowered.compile()
         t2 = time.perf_counter()
         rows.append(dict(robot=robot_name, program=name, lower_s=t1 - t0, compile_s=t2 - t1,
                          stablehlo_lines=lowered.as_text().count("\n")))
         print(f"{robot_name} {name}: lower {t1 - t0:.1f} s, compile {t2 - t1:.1f} s", flush=True)
-        return lowered
+        return placed(lowered.out_info)
 
-    found = placed(timed("search", lambda: planner._search.lower(config, s.params, problem, key)).out_info)
-    out = placed(timed("finish", lambda: planner._finish.lower(config, s.params, found, problem.validity)).out_info)
-    node = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
-    timed("path check", lambda: planner._path_free.lower(planner.checker, out.path, problem.validity.boxes, node))
+    state = timed("start", params, problem, key)
+    state = timed("advance", params, problem, state, scalar)
+    out = timed("finish", params, state, problem.validity)
+    timed("path_free", planner.checker, out.path, problem.validity.boxes, scalar)
     if fine is not None:
-        timed("polish", lambda: planner._refine.lower(planner.config, s.params, planner.refine, out, fine,
-                                                     problem.validity, key))
+        timed("refine", params, out, fine, problem.validity, key)
     return rows
 
 

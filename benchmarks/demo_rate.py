@@ -7,13 +7,17 @@ defaults: 96² on a CPU, 480² on a GPU) and records success, mean joint error,
 whether the path is collision-free, the stop reason, iterations and wall
 time per run, plus the image loss at the final pose and at the true goal
 (the loss at the final pose below the true goal's means the model, not the
-search, decided the outcome). Writes ``benchmarks/results/demo_rate_<device>.json``
+search, decided the outcome), and the search's best loss after each
+iteration (to replay other stop rules on, ``planning.stopping.replay``).
+``--set KEY=VALUE`` overrides a ``PlannerParams`` field of the demo's
+settings (tuning runs: choose on seeds the README does not report). Writes ``benchmarks/results/demo_rate_<device>.json``
 and ``.md`` after every run.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import tempfile
 import time
@@ -22,8 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import vrrt_jax  # noqa: F401
+from vrrt_jax.bench.methods import parse_overrides
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import default_settings, run_demo
+from vrrt_jax.planning.vrrt import PlannerParams
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -57,10 +63,17 @@ def main(argv=None):
     p.add_argument("--size", type=int, help="image size (default: the demo's)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     p.add_argument("--tag", default="", help="suffix of the results file name (e.g. _panda)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
+                   help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005); repeatable")
     args = p.parse_args(argv)
     settings = default_settings(args.size)
+    overrides = parse_overrides(args.set)
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(PlannerParams)}
+    if unknown:
+        p.error(f"--set: not PlannerParams fields: {', '.join(sorted(unknown))}")
+    settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **overrides))
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
-                  "seeds": args.seeds, "loadavg_start": os.getloadavg(),
+                  "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})
     runs = []
     for name in args.robots.split(","):
@@ -68,8 +81,10 @@ def main(argv=None):
         for seed in parse_seeds(args.seeds):
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as out:
-                r = run_demo(name, seed=seed, out_dir=os.path.join(out, "demo"), size=args.size, progress=False,
-                             plots=False)
+                r = run_demo(name, seed=seed, out_dir=os.path.join(out, "demo"), progress=False, plots=False,
+                             settings=settings)
+                with np.load(os.path.join(out, "demo", "plan.npz")) as z:
+                    history = z["history_best_loss"][: int(r["iterations"])]
             wall = time.perf_counter() - t0
             goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
@@ -77,6 +92,7 @@ def main(argv=None):
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],
                              compile_seconds=r["compile_seconds"], refinement=r["refinement"],
                              goal_loss=goal_loss, final_loss=final_loss,
+                             best_loss_history=[float(x) for x in history],
                              joint_errors=np.abs(np.asarray(r["final_q"]) - np.asarray(r["true_goal"])).tolist()))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
                   f"{r['stop_reason']} after {r['iterations']} iterations, {wall:.0f} s", flush=True)

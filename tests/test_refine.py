@@ -19,6 +19,9 @@ from vrrt_jax.robots import get_robot
 
 D = 4
 
+# The functions of the programs ``Planner`` compiles (``api._PROGRAMS``).
+PLANNER_PROGRAMS = ("start_search", "advance_search", "_conclude_and_finish", "_final_path_free", "_refine_plan")
+
 _LOWERED: list[str] | None = None  # names of the programs lowered to MLIR inside ``lowerings()``
 
 
@@ -207,8 +210,8 @@ def test_planner_compile_leaves_nothing_for_plan_to_compile():
     goal = np.random.default_rng(0).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
     with lowerings() as at_plan:
         out = planner.plan(goal, scene=Scene(robot.name, (Box((-0.8, -0.8, 0.1), (0.05, 0.05, 0.05)),)), seed=5)
-    assert seconds > 0 and "jit(refine_plan)" in at_compile
-    for name in ("search", "finish", "refine_plan", "_final_path_free"):
+    assert seconds > 0 and "jit(_refine_plan)" in at_compile
+    for name in PLANNER_PROGRAMS:
         assert f"jit({name})" not in at_plan, (name, at_plan)
     assert out.compile_seconds == 0.0
     assert out.refinement is not None and out.path_collision_free
@@ -234,9 +237,9 @@ def test_planner_refines_on_the_full_size_goal():
         out = planner.plan(goal, seed=0, true_goal=q_goal)
     # The compile step before the search lowered each program; the calls after it reuse them (none is
     # lowered twice). Programs of the same shapes lowered by an earlier test are reused as they are.
-    for name in ("search", "finish", "refine_plan", "_final_path_free"):
+    for name in PLANNER_PROGRAMS:
         assert lowered.count(f"jit({name})") <= 1, (name, lowered)
-    assert "jit(refine_plan)" in lowered  # this test's RefineConfig is its own
+    assert "jit(_refine_plan)" in lowered  # this test's RefineConfig is its own
     assert out.compile_seconds > 0
     ref = out.refinement
     assert ref is not None and ref["size"] == 2 * SIZE

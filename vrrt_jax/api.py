@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vrrt_jax import compile_cache
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
@@ -33,8 +34,8 @@ from vrrt_jax.planning.progress import PlanBar
 from vrrt_jax.metrics import SUCCESS_JOINT_ERROR, is_success  # noqa: F401  (api.SUCCESS_JOINT_ERROR kept)
 from vrrt_jax.planning.refine import RefineConfig, refine_plan
 from vrrt_jax.planning.validity import node_is_free, scene_validity
-from vrrt_jax.planning.vrrt import (STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, finish,
-                                    make_problem, search)
+from vrrt_jax.planning.vrrt import (STOP_REASONS, PlannerConfig, PlannerParams, PlanResult, Problem, SearchState,
+                                    advance_search, conclude_search, finish, make_problem, start_search)
 from vrrt_jax.render.objective import downsample, planning_raster, visual_goal
 from vrrt_jax.render.rasterize import RasterConfig
 from vrrt_jax.robots import Robot
@@ -53,6 +54,24 @@ def _check_seed(seed) -> None:
 def _final_path_free(checker, path, boxes, n_valid) -> jax.Array:
     """The host-side check of a finished path [C, d] (first ``n_valid`` points): every edge at 1 cm resolution."""
     return path_is_free(checker, path, boxes, 0.01, 0.0, n_valid)
+
+
+def _conclude_and_finish(config: PlannerConfig, params: PlannerParams, state: SearchState, validity) -> PlanResult:
+    return finish(config, params, conclude_search(config, params, state), validity)
+
+
+def _refine_plan(config: PlannerConfig, refine: RefineConfig, params, result, objective, validity, key):
+    return refine_plan(config, params, refine, result, objective, validity, key)
+
+
+# The programs a plan runs, in order (a polish adds "refine"); the static arguments come first.
+_PROGRAMS = {
+    "start": jax.jit(start_search, static_argnums=0),
+    "advance": jax.jit(advance_search, static_argnums=0),
+    "finish": jax.jit(_conclude_and_finish, static_argnums=0),
+    "path_free": jax.jit(_final_path_free),
+    "refine": jax.jit(_refine_plan, static_argnums=(0, 1)),
+}
 
 
 @dataclasses.dataclass
@@ -117,9 +136,13 @@ class Planner:
         (``vrrt_jax.planning.refine``; ``refine`` sets its steps).
       progress_every: with ``plan(..., progress=True)``, iterations between
         progress reports (default: 1 on the CPU, 10 on accelerators, where
-        each report is a device-to-host sync). Planning with progress
-        compiles a second program (``PlannerConfig.progress_every``); the one
-        without progress is unchanged.
+        each report is a device-to-host sync). The search then runs in
+        chunks of this many iterations (``advance_search``), the same
+        program as without progress, and Ctrl-C stops it between two chunks.
+
+    The programs (search start, search chunk, path, path check, polish) are
+    compiled on first use, or loaded from ``compile_cache``'s executables
+    when the command line (or ``compile_cache.enable``) turned it on.
     """
 
     def __init__(self, robot: Robot, gaussians=None, *, size: int = 480, cameras: Camera | Sequence[Camera] | None = None,
@@ -141,12 +164,8 @@ class Planner:
         self.raster = raster or planning_raster(max(self.size))
         self.kinematics = make_kinematics(robot)
         self.checker = make_checker(robot, n_slots=n_slots) if checker is None else checker
-        # The search and the path's extraction are two programs, so that XLA compiles them side by side.
-        self._search = jax.jit(search, static_argnums=0)
-        self._finish = jax.jit(finish, static_argnums=0)
-        self._path_free = jax.jit(_final_path_free)
-        # Programs compiled so far: ("plan", config) per config (with and without progress), "path_free", "refine".
-        self._compiled: set = set()
+        # Compiled programs by (name, static arguments, argument structure, shapes and dtypes).
+        self._programs: dict[tuple, Any] = {}
         if progress_every is None:
             progress_every = 1 if jax.default_backend() == "cpu" else 10
         if int(progress_every) < 1:
@@ -161,7 +180,6 @@ class Planner:
             self.refine_factor = int(factor)
             self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
             self.refine = refine
-            self._refine = jax.jit(refine_plan, static_argnums=(0, 2))
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -197,70 +215,99 @@ class Planner:
         _check_seed(seed)
         if fine is not None and self.refine_factor is None:
             raise PlanningError("fine: this Planner polishes nothing (no refine_size)")
-        params = self.params if params is None else params
+        params = (self.params if params is None else params).as_arrays()
         key = jax.random.key(seed)
-        config = self._config(progress)
-        bar = PlanBar(int(np.max(np.asarray(params.max_iterations)))) if progress else contextlib.nullcontext()
-        compile_s = 0.0
+        limit = int(np.max(np.asarray(params.max_iterations)))
+        bar = PlanBar(limit) if progress else contextlib.nullcontext()
         with bar:
-            if ("plan", config) not in self._compiled or (fine is not None and "refine" not in self._compiled):
-                if progress:
-                    bar.compiling()
-                compile_s = self._compile(config, params, problem, key, fine)
+            if progress and not self._programs:
+                bar.compiling()
+            programs, compile_s = self._compile(params, problem, key, fine)
             if progress:
                 bar.started()
             t0 = time.perf_counter()
-            found = self._search(config, params, problem, key)
-            result = jax.block_until_ready(self._finish(config, params, found, problem.validity))
+            state = programs["start"](params, problem, key)
+            every = self.progress_every if progress else limit
+            done = 0
+            while done < limit:
+                done = min(done + every, limit)
+                state = programs["advance"](params, problem, state, jnp.asarray(done, jnp.int32))
+                iterations = int(state.iteration)
+                if progress:
+                    bar.update(iterations, float(state.best_loss), int(state.tree.count))
+                if iterations < done:  # a stop rule ended the chunk early
+                    break
+            result = jax.block_until_ready(programs["finish"](params, state, problem.validity))
             seconds = time.perf_counter() - t0
             if progress:
-                jax.effects_barrier()
                 bar.finish(int(result.iterations), float(result.final_loss), int(result.tree.count))
         return result, seconds, compile_s
 
-    def _config(self, progress: bool) -> PlannerConfig:
-        """The static config a plan runs with: with progress reports, a program of its own."""
-        return dataclasses.replace(self.config, progress_every=self.progress_every) if progress else self.config
+    def _program(self, name: str, args: tuple, pool=None, jobs=None):
+        """Program ``name`` for ``args``, and its output shapes: from this Planner, else from
+        ``compile_cache``'s executables, else traced here and compiled (on ``pool`` when given, the job
+        appended to ``jobs``; the program is in ``self._programs`` once it is done) and kept.
 
-    def _compile(self, config: PlannerConfig, params: PlannerParams, problem: Problem, key, fine=None) -> float:
-        """Compile the plan, the final path check and, given ``fine``, the polish and the path re-extraction.
+        Returns (program key, the program or None while compiling, output shapes, whether it was new).
+        """
+        static = (self.config, self.refine) if name == "refine" else () if name == "path_free" else (self.config,)
+        leaves, treedef = jax.tree.flatten(args)
+        program_key = (name, static, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
+        compiled = self._programs.get(program_key)
+        new = compiled is None
+        if new:
+            compiled = compile_cache.load_executable(name, static, args)
+        if compiled is not None:
+            self._programs[program_key] = compiled
+            return program_key, compiled, compiled.out_info, new
+        lowered = _PROGRAMS[name].lower(*static, *args)
 
-        XLA compiles a program on one thread, while tracing holds the GIL:
-        each program is traced here in turn and compiled on a worker thread
-        as the next one is traced (see benchmarks/BENCHMARKS.md, compile
-        cost). Returns the wall seconds of it all.
+        def compile_and_keep():
+            c, keepable = compile_cache.compile_to_keep(lowered)
+            if keepable:
+                compile_cache.keep_executable(name, static, args, c)
+            self._programs[program_key] = c
+            return c
+
+        if pool is None:
+            return program_key, compile_and_keep(), lowered.out_info, True
+        jobs.append(pool.submit(compile_and_keep))
+        return program_key, None, lowered.out_info, True
+
+    def _compile(self, params: PlannerParams, problem: Problem, key, fine=None) -> tuple[dict, float]:
+        """The plan's programs (and, given ``fine``, the polish's), compiled or loaded; and the wall seconds.
+
+        Each program is looked up in this Planner, then in ``compile_cache``'s
+        executables; the others are traced here in turn and compiled on worker
+        threads as the next one is traced (XLA compiles a program on one
+        thread, while tracing holds the GIL; see benchmarks/BENCHMARKS.md,
+        compile cost), then kept for the next process.
         """
         t0 = time.perf_counter()
+        # The programs' outputs live where the problem does; a shape without that sharding would be
+        # lowered again when the call brings the real arrays.
+        where = problem.q_start.sharding
+        placed = lambda shapes: jax.tree.map(  # noqa: E731
+            lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), shapes)
+        keys, jobs, new = {}, [], False
+
+        def get(name: str, *args):
+            nonlocal new
+            keys[name], _, out, fresh = self._program(name, args, pool, jobs)
+            new |= fresh
+            return placed(out)
+
         with concurrent.futures.ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrrt-compile") as pool:
-            jobs = []
-            # The programs' outputs live where the problem does; a shape without that sharding would be
-            # lowered again when the call brings the real arrays.
-            where = problem.q_start.sharding
-            placed = lambda shapes: jax.tree.map(  # noqa: E731
-                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=where), shapes)
-            todo = {("plan", config), "path_free"} | ({"refine"} if fine is not None else set())
-            todo -= self._compiled
-            if ("plan", config) in todo:
-                lowered = self._search.lower(config, params, problem, key)
-                jobs.append(pool.submit(lowered.compile))
-                found = placed(lowered.out_info)
-                lowered = self._finish.lower(config, params, found, problem.validity)
-                jobs.append(pool.submit(lowered.compile))
-                out = placed(lowered.out_info)
-            else:
-                found = placed(jax.eval_shape(lambda p, k: search(config, params, p, k), problem, key))
-                out = placed(jax.eval_shape(lambda f: finish(config, params, f, problem.validity), found))
-            if "path_free" in todo:
-                node = jax.ShapeDtypeStruct((), jnp.int32, sharding=where)
-                lowered = self._path_free.lower(self.checker, out.path, problem.validity.boxes, node)
-                jobs.append(pool.submit(lowered.compile))
-            if "refine" in todo:
-                lowered = self._refine.lower(self.config, params, self.refine, out, fine, problem.validity, key)
-                jobs.append(pool.submit(lowered.compile))
+            state = get("start", params, problem, key)
+            state = get("advance", params, problem, state, jax.ShapeDtypeStruct((), jnp.int32, sharding=where))
+            out = get("finish", params, state, problem.validity)
+            get("path_free", self.checker, out.path, problem.validity.boxes,
+                jax.ShapeDtypeStruct((), jnp.int32, sharding=where))
+            if fine is not None:
+                get("refine", params, out, fine, problem.validity, key)
             for job in jobs:
                 job.result()
-        self._compiled |= todo
-        return time.perf_counter() - t0
+        return {name: self._programs[k] for name, k in keys.items()}, (time.perf_counter() - t0 if new else 0.0)
 
     def plan(self, goal_rgb, *, q_start=None, scene: Scene | None = None, seed: int = 0, background=(1.0, 1.0, 1.0),
              mask=None, hint=None, true_goal=None, params: PlannerParams | None = None,
@@ -294,22 +341,21 @@ class Planner:
         problem = self.problem(goal_rgb, q_start=q_start, scene=scene, background=background, mask=mask, hint=hint)
         return problem, fine
 
-    def compile(self, *, params: PlannerParams | None = None, progress: bool = False) -> float:
-        """Compile what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
+    def compile(self, *, params: PlannerParams | None = None) -> float:
+        """Compile (or load) what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
 
         The compilation can then overlap other work (``vrrt demo`` builds its
         scene and goal image meanwhile, on another thread), and a later
-        ``plan`` with the same ``params`` types and ``progress`` starts
-        searching at once. A goal ``mask`` (another objective structure)
-        still compiles on first use.
+        ``plan`` with ``params`` of the same shapes, with or without
+        progress, starts searching at once. A goal ``mask`` (another
+        objective structure) still compiles on first use.
         """
         cams = self.refine_cameras if self.refine_factor is not None else self.cameras
         shape = (cams[0].height, cams[0].width, 3)
         goal = np.ones(shape if len(cams) == 1 else (len(cams), *shape), np.float32)
         problem, fine = self._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
         params = self.params if params is None else params
-        config = self._config(progress)
-        return self._compile(config, params, problem, jax.random.key(0), fine)
+        return self._compile(params.as_arrays(), problem, jax.random.key(0), fine)[1]
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
                       params: PlannerParams | None = None) -> tuple[dict, PlanResult, float]:
@@ -317,17 +363,13 @@ class Planner:
 
         Returns the refinement's report, the refined result and compile seconds.
         """
-        params = self.params if params is None else params
+        params = (self.params if params is None else params).as_arrays()
         key = jax.random.fold_in(jax.random.key(seed), 2)
-        compile_s = 0.0
-        if "refine" not in self._compiled:  # (``plan`` compiles it with the plan's program)
-            t0 = time.perf_counter()
-            self._refine.lower(self.config, params, self.refine, result, fine, problem.validity, key).compile()
-            compile_s = time.perf_counter() - t0
-            self._compiled.add("refine")
         t0 = time.perf_counter()
-        result, ref = jax.block_until_ready(
-            self._refine(self.config, params, self.refine, result, fine, problem.validity, key))
+        _, refine, _, new = self._program("refine", (params, result, fine, problem.validity, key))
+        compile_s = time.perf_counter() - t0 if new else 0.0  # (``plan`` compiles it with the plan's programs)
+        t0 = time.perf_counter()
+        result, ref = jax.block_until_ready(refine(params, result, fine, problem.validity, key))
         seconds = time.perf_counter() - t0
         ref = jax.device_get(ref)
         report = dict(accepted=bool(ref.accepted), size=self.refine_cameras[0].height, node=int(ref.node),
@@ -341,7 +383,9 @@ class Planner:
         r = jax.device_get(result)
         n = int(r.path_points)
         path = np.asarray(r.path[:n], np.float64)
-        free = bool(self._path_free(self.checker, result.path, problem.validity.boxes, result.path_points))
+        _, path_free, _, _ = self._program("path_free", (self.checker, result.path, problem.validity.boxes,
+                                                         result.path_points))
+        free = bool(path_free(self.checker, result.path, problem.validity.boxes, result.path_points))
         final_q = np.asarray(r.final_q, np.float64)
         if not np.all(np.isfinite(final_q)) or not np.isfinite(r.final_loss):
             raise RuntimeError("planner returned a non-finite result; please report this as a bug")

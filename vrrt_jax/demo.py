@@ -76,9 +76,13 @@ def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tri
 
 
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
-             progress: bool = True, plots: bool = True) -> dict:
+             progress: bool = True, plots: bool = True, settings: DemoSettings | None = None) -> dict:
+    """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
+
+    settings: default ``default_settings(size)``.
+    """
     robot = get_robot(robot_name)
-    settings = default_settings(size)
+    settings = default_settings(size) if settings is None else settings
     rng = np.random.default_rng(seed)
     checker = make_checker(robot, n_slots=10)
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
@@ -86,7 +90,7 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
     # while this one builds the scene, the goal and its image.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:
-        compiling = pool.submit(planner.compile, progress=progress)
+        compiling = pool.submit(planner.compile)
         scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
         q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
         camera = robot.camera(settings.goal_size)

@@ -1,12 +1,13 @@
-"""Live progress of a running plan: a callback out of the jitted loop.
+"""Live progress of a running plan: between chunks of the search, or a callback out of the jitted loop.
 
-Why a callback and not a host-side loop in chunks: ``plan`` is one jitted
-``lax.while_loop``; cutting it into chunks of k iterations driven from Python
-would add a dispatch and a device-to-host copy of the whole carry (tree,
-history, optimizer states) per chunk, change the compiled program for
-everyone, and make ``jax.vmap(plan)`` a host-level concern. Instead the
-static ``PlannerConfig.progress_every`` (0, the default, compiles exactly
-the program without any callback) puts a ``jax.debug.callback`` in the loop
+``Planner`` (one problem) runs the search in chunks of ``progress_every``
+iterations (``vrrt.advance_search`` with a traced iteration bound) and
+updates its ``PlanBar`` between them: the program is the same with and
+without progress, it has no host callback (so ``compile_cache`` can keep
+it), and Ctrl-C lands between two chunks. Batched plans (``jax.vmap(plan)``,
+the benchmark) run as one program instead: there the static
+``PlannerConfig.progress_every`` (0, the default, compiles exactly the
+program without any callback) puts a ``jax.debug.callback`` in the loop
 body, taken every ``progress_every`` iterations, that hands (iteration, best
 loss, tree size) to whatever sinks are registered on the host. The callback
 target is this module's ``report``, one fixed function, so the compiled

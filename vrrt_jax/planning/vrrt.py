@@ -258,14 +258,22 @@ class PlanResult(NamedTuple):
     history: History
 
 
-class _Carry(NamedTuple):
+class SearchState(NamedTuple):
+    """A search between iterations: what ``start_search`` makes and ``advance_search`` grows.
+
+    tree: the ``Tree``. key: the PRNG key of the next iteration.
+    iteration: [] iterations run. best_loss: [] the best node's loss.
+    stall: the stop rule's state. history: per-iteration ``History``.
+    rooted: [] bool, the root's loss and gradient are known (after the first trip).
+    """
+
     tree: Tree
     key: jax.Array
     iteration: jax.Array
     best_loss: jax.Array
     stall: stopping.Stall
     history: History
-    rooted: jax.Array  # [] bool: the root's loss and gradient are known (after the loop's first trip)
+    rooted: jax.Array
 
 
 def _uniform_in_ball(key, shape_b: int, d: int, radius):
@@ -344,7 +352,7 @@ def exploited_nodes(tree: Tree) -> jax.Array:
     return jnp.zeros(tree.capacity, bool).at[jnp.where(made, tree.origin, tree.capacity)].set(True, mode="drop")
 
 
-def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, carry: _Carry) -> _Carry:
+def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, carry: SearchState) -> SearchState:
     """One trip of the planning loop.
 
     The first trip only renders the root (``carry.rooted`` is False): the
@@ -405,7 +413,7 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
         rewired=h.rewired.at[i].set(n_rewired.astype(jnp.int32), mode="drop"),
     )
     progress_lib.emit(config.progress_every, jnp.where(carry.rooted, i + 1, 0), best, tree.count)
-    grown = _Carry(tree, key, i + 1, best, stall, history, jnp.ones((), bool))
+    grown = SearchState(tree, key, i + 1, best, stall, history, jnp.ones((), bool))
     root_tree = carry.tree._replace(loss=carry.tree.loss.at[0].set(loss[0]), grad=carry.tree.grad.at[0].set(grad[0]))
     rooted = carry._replace(tree=root_tree, best_loss=loss[0], rooted=jnp.ones((), bool),
                             stall=stopping.update(carry.stall, loss[0], params.stop_tolerance, params.relative_stop))
@@ -429,15 +437,10 @@ class Search(NamedTuple):
     key: jax.Array
 
 
-def search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> Search:
-    """Grow a vRRT tree from ``problem.q_start`` until the stop rule, the iteration limit or a full tree.
-
-    The first half of ``plan``; ``finish`` is the second. Pure and jit-able
-    with ``config`` static.
-    """
+def start_search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> SearchState:
+    """A tree holding only ``problem.q_start``; the root's loss comes from the first iteration."""
     params = params.as_arrays()
     q0 = problem.q_start.astype(jnp.float32)
-    # The root's loss and gradient come from the loop's first trip (see ``_iteration``).
     tree = init_tree(config.capacity, q0, jnp.inf, jnp.zeros_like(q0), optimizers.init_state(config.optimizer, params, q0))
     H = config.history_length
     history = History(
@@ -448,26 +451,58 @@ def search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: 
         exploited=jnp.zeros((H,), jnp.int32),
         rewired=jnp.zeros((H,), jnp.int32),
     )
-    carry = _Carry(tree, key, jnp.zeros((), jnp.int32), jnp.full((), jnp.inf, jnp.float32), stopping.init(),
-                   history, jnp.zeros((), bool))
+    return SearchState(tree, key, jnp.zeros((), jnp.int32), jnp.full((), jnp.inf, jnp.float32), stopping.init(),
+                       history, jnp.zeros((), bool))
 
-    def running(c: _Carry):
-        return ~c.rooted | (
-            (c.iteration < params.max_iterations)
-            & (c.stall.count < params.patience)
-            & (c.best_loss > params.goal_loss)
-            & (c.tree.count + config.batch_size <= config.capacity)
-        )
 
-    carry = jax.lax.while_loop(running, lambda c: _iteration(config, params, problem, c), carry)
-    tree = carry.tree
+def search_running(config: PlannerConfig, params: PlannerParams, state: SearchState) -> jax.Array:
+    """[] bool: no stop rule has fired (the goal loss, the stall rule, the iteration limit, a full tree)."""
+    params = params.as_arrays()
+    return ~state.rooted | (
+        (state.iteration < params.max_iterations)
+        & (state.stall.count < params.patience)
+        & (state.best_loss > params.goal_loss)
+        & (state.tree.count + config.batch_size <= config.capacity)
+    )
+
+
+def advance_search(config: PlannerConfig, params: PlannerParams, problem: Problem, state: SearchState,
+                   until: jax.Array) -> SearchState:
+    """Run iterations while the search runs and fewer than ``until`` (traced) have been run.
+
+    ``Planner`` calls it in chunks to report progress between them (and to
+    be interruptible); ``search`` calls it once with the iteration limit.
+    """
+    params = params.as_arrays()
+    return jax.lax.while_loop(
+        lambda s: search_running(config, params, s) & ((s.iteration < until) | ~s.rooted),
+        lambda s: _iteration(config, params, problem, s), state)
+
+
+def conclude_search(config: PlannerConfig, params: PlannerParams, state: SearchState) -> Search:
+    """The ``Search`` of a stopped (or interrupted) state: its best node and why it stopped."""
+    params = params.as_arrays()
+    tree = state.tree
     stop_reason = jnp.select(
-        [carry.best_loss <= params.goal_loss, carry.stall.count >= params.patience, carry.iteration >= params.max_iterations],
+        [state.best_loss <= params.goal_loss, state.stall.count >= params.patience, state.iteration >= params.max_iterations],
         [GOAL_REACHED, CONVERGED, MAX_ITERATIONS],
         CAPACITY,
     ).astype(jnp.int32)
     best_node = jnp.argmin(jnp.where(tree.valid, tree.loss, jnp.inf)).astype(jnp.int32)
-    return Search(tree, best_node, carry.iteration, stop_reason, carry.history, carry.key)
+    return Search(tree, best_node, state.iteration, stop_reason, state.history, state.key)
+
+
+def search(config: PlannerConfig, params: PlannerParams, problem: Problem, key: jax.Array) -> Search:
+    """Grow a vRRT tree from ``problem.q_start`` until the stop rule, the iteration limit or a full tree.
+
+    The first half of ``plan``; ``finish`` is the second. Pure and jit-able
+    with ``config`` static: ``start_search``, one ``advance_search`` to the
+    iteration limit, ``conclude_search``.
+    """
+    params = params.as_arrays()
+    state = start_search(config, params, problem, key)
+    state = advance_search(config, params, problem, state, params.max_iterations)
+    return conclude_search(config, params, state)
 
 
 def finish(config: PlannerConfig, params: PlannerParams, found: Search, validity) -> PlanResult:
