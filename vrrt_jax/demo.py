@@ -75,6 +75,17 @@ def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tri
     raise RuntimeError(f"no straight-line reachable goal found for {robot.name} in {tries} rounds")
 
 
+def demo_problem(robot, seed: int, settings: DemoSettings, checker):
+    """Seed ``seed``'s problem: (scene, goal configuration, camera, MuJoCo goal image at ``settings.goal_size``)."""
+    rng = np.random.default_rng(seed)
+    scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
+    q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
+    camera = robot.camera(settings.goal_size)
+    with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
+        goal_rgb = r.render(q_goal, camera, depth=False).rgb
+    return scene, q_goal, camera, goal_rgb
+
+
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
              progress: bool = True, plots: bool = True, settings: DemoSettings | None = None) -> dict:
     """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
@@ -83,7 +94,6 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     """
     robot = get_robot(robot_name)
     settings = default_settings(size) if settings is None else settings
-    rng = np.random.default_rng(seed)
     checker = make_checker(robot, n_slots=10)
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
                       refine_size=settings.refine_size)
@@ -91,11 +101,7 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     # while this one builds the scene, the goal and its image.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:
         compiling = pool.submit(planner.compile)
-        scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
-        q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
-        camera = robot.camera(settings.goal_size)
-        with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
-            goal_rgb = r.render(q_goal, camera, depth=False).rgb
+        scene, q_goal, camera, goal_rgb = demo_problem(robot, seed, settings, checker)
         if progress:
             print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "
                   f"planning at {settings.size}x{settings.size}"
