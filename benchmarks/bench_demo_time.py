@@ -3,9 +3,9 @@
     python benchmarks/bench_demo_time.py [--robots panda,fetch] [--seed 0] [--tag _x]
 
 Each robot's demo runs twice as a subprocess (``vrrt --compile-cache DIR demo``)
-on one new cache folder: the first finds it empty (cold: everything is traced
-and compiled, and kept), the second finds it filled (warm: the programs are
-loaded, nothing is traced). The wall time is the subprocess's, interpreter
+on one new cache folder: the first finds it empty (cold: every program is
+traced and compiled), the second finds JAX's compiled programs there (warm:
+traced again, not compiled). The wall time is the subprocess's, interpreter
 start and imports included; compile and planning seconds come from its
 ``result.json``. Writes ``benchmarks/results/demo_time_<device><tag>.json``
 and ``.md``.

@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vrrt_jax import compile_cache
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
@@ -141,8 +140,7 @@ class Planner:
         program as without progress, and Ctrl-C stops it between two chunks.
 
     The programs (search start, search chunk, path, path check, polish) are
-    compiled on first use, or loaded from ``compile_cache``'s executables
-    when the command line (or ``compile_cache.enable``) turned it on.
+    compiled on first use (``compile``, or the first ``plan``).
     """
 
     def __init__(self, robot: Robot, gaussians=None, *, size: int = 480, cameras: Camera | Sequence[Camera] | None = None,
@@ -244,9 +242,9 @@ class Planner:
         return result, seconds, compile_s
 
     def _program(self, name: str, args: tuple, pool=None, jobs=None):
-        """Program ``name`` for ``args``, and its output shapes: from this Planner, else from
-        ``compile_cache``'s executables, else traced here and compiled (on ``pool`` when given, the job
-        appended to ``jobs``; the program is in ``self._programs`` once it is done) and kept.
+        """Program ``name`` for ``args``, and its output shapes: from this Planner, else traced here
+        and compiled (on ``pool`` when given, the job appended to ``jobs``; the program is in
+        ``self._programs`` once it is done).
 
         Returns (program key, the program or None while compiling, output shapes, whether it was new).
         """
@@ -254,34 +252,26 @@ class Planner:
         leaves, treedef = jax.tree.flatten(args)
         program_key = (name, static, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
         compiled = self._programs.get(program_key)
-        new = compiled is None
-        if new:
-            compiled = compile_cache.load_executable(name, static, args)
         if compiled is not None:
-            self._programs[program_key] = compiled
-            return program_key, compiled, compiled.out_info, new
+            return program_key, compiled, compiled.out_info, False
         lowered = _PROGRAMS[name].lower(*static, *args)
 
-        def compile_and_keep():
-            c, keepable = compile_cache.compile_to_keep(lowered)
-            if keepable:
-                compile_cache.keep_executable(name, static, args, c)
-            self._programs[program_key] = c
+        def compile_program():
+            self._programs[program_key] = c = lowered.compile()
             return c
 
         if pool is None:
-            return program_key, compile_and_keep(), lowered.out_info, True
-        jobs.append(pool.submit(compile_and_keep))
+            return program_key, compile_program(), lowered.out_info, True
+        jobs.append(pool.submit(compile_program))
         return program_key, None, lowered.out_info, True
 
     def _compile(self, params: PlannerParams, problem: Problem, key, fine=None) -> tuple[dict, float]:
-        """The plan's programs (and, given ``fine``, the polish's), compiled or loaded; and the wall seconds.
+        """The plan's programs (and, given ``fine``, the polish's), compiled if new; and the wall seconds.
 
-        Each program is looked up in this Planner, then in ``compile_cache``'s
-        executables; the others are traced here in turn and compiled on worker
-        threads as the next one is traced (XLA compiles a program on one
-        thread, while tracing holds the GIL; see benchmarks/BENCHMARKS.md,
-        compile cost), then kept for the next process.
+        Programs not yet in this Planner are traced here in turn and compiled
+        on worker threads as the next one is traced (XLA compiles a program on
+        one thread, while tracing holds the GIL; see benchmarks/BENCHMARKS.md,
+        compile cost).
         """
         t0 = time.perf_counter()
         # The programs' outputs live where the problem does; a shape without that sharding would be
@@ -342,7 +332,7 @@ class Planner:
         return problem, fine
 
     def compile(self, *, params: PlannerParams | None = None) -> float:
-        """Compile (or load) what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
+        """Compile what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
 
         The compilation can then overlap other work (``vrrt demo`` builds its
         scene and goal image meanwhile, on another thread), and a later

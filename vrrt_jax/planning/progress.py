@@ -3,8 +3,8 @@
 ``Planner`` (one problem) runs the search in chunks of ``progress_every``
 iterations (``vrrt.advance_search`` with a traced iteration bound) and
 updates its ``PlanBar`` between them: the program is the same with and
-without progress, it has no host callback (so ``compile_cache`` can keep
-it), and Ctrl-C lands between two chunks. Batched plans (``jax.vmap(plan)``,
+without progress, it has no host callback, and Ctrl-C lands between two
+chunks. Batched plans (``jax.vmap(plan)``,
 the benchmark) run as one program instead: there the static
 ``PlannerConfig.progress_every`` (0, the default, compiles exactly the
 program without any callback) puts a ``jax.debug.callback`` in the loop
