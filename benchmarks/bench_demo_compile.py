@@ -44,8 +44,7 @@ def measure(robot_name: str) -> list[dict]:
     rows = []
 
     def timed(name, *args):
-        static = (planner.config, planner.refine) if name == "refine" else () if name == "path_free" else (
-            planner.config,)
+        static = planner.static_args(name)
         t0 = time.perf_counter()
         lowered = _PROGRAMS[name].lower(*static, *args)
         t1 = time.perf_counter()

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import vrrt_jax  # noqa: F401
+from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
 from vrrt_jax.api import Planner
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.collision import make_checker
@@ -34,13 +35,6 @@ from vrrt_jax.planning.stopping import replay
 from vrrt_jax.robots import get_robot
 
 CANDIDATES = [(2e-3, 40), (5e-3, 30), (5e-3, 40), (1e-2, 30), (1e-2, 40), (1e-2, 50), (2e-2, 40)]
-
-
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = (int(x) for x in text.split("-"))
-        return list(range(a, b + 1))
-    return [int(x) for x in text.split(",")]
 
 
 def outcome(planner: Planner, programs, params, state, problem, fine, seed: int, q_goal) -> dict:

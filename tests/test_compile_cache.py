@@ -46,4 +46,3 @@ def test_a_second_command_finds_its_programs_in_the_cache(tmp_path):
     off = subprocess.run([sys.executable, "-m", "vrrt_jax.cli", "--compile-cache", "off", "robots"], env=env,
                          capture_output=True, text=True, timeout=600)
     assert off.returncode == 0
-

@@ -241,6 +241,10 @@ class Planner:
                 bar.finish(int(result.iterations), float(result.final_loss), int(result.tree.count))
         return result, seconds, compile_s
 
+    def static_args(self, name: str) -> tuple:
+        """The static arguments of program ``name`` of ``_PROGRAMS`` (they come before the others)."""
+        return (self.config, self.refine) if name == "refine" else () if name == "path_free" else (self.config,)
+
     def _program(self, name: str, args: tuple, pool=None, jobs=None):
         """Program ``name`` for ``args``, and its output shapes: from this Planner, else traced here
         and compiled (on ``pool`` when given, the job appended to ``jobs``; the program is in
@@ -248,7 +252,7 @@ class Planner:
 
         Returns (program key, the program or None while compiling, output shapes, whether it was new).
         """
-        static = (self.config, self.refine) if name == "refine" else () if name == "path_free" else (self.config,)
+        static = self.static_args(name)
         leaves, treedef = jax.tree.flatten(args)
         program_key = (name, static, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
         compiled = self._programs.get(program_key)
