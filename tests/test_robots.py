@@ -116,6 +116,17 @@ def test_check_q_errors(robot):
         robot.check_q(np.full(robot.dof, np.nan))
     with pytest.raises(RobotError, match="outside its limits"):
         robot.check_q(robot.upper + 0.1)
+    with pytest.raises(RobotError, match="outside its limits"):
+        robot.check_q(robot.lower - 1e-4)
+
+
+def test_check_q_accepts_float32_limits(robot):
+    """A limit rounded to float32 (a GPU plan clipped there) is inside; it comes back clipped into the limits."""
+    for limit in (robot.lower, robot.upper):
+        q32 = limit.astype(np.float32)
+        q = robot.check_q(q32)
+        assert np.all((q >= robot.lower) & (q <= robot.upper))
+        np.testing.assert_allclose(q, limit, atol=1e-6)
 
 
 def test_default_camera_sees_whole_arm(robot, rng):

@@ -111,7 +111,8 @@ class Robot:
         """Validate a configuration [d] (or a batch [..., d]); return it as float64.
 
         Raises ``RobotError`` naming ``name`` for a wrong length, NaN/Inf or
-        (if ``within_limits``) a value outside the joint limits.
+        (if ``within_limits``) a value outside the joint limits by more than a
+        float32 rounding; values within that rounding are clipped to the limit.
         """
         try:
             q = np.asarray(q, dtype=np.float64)
@@ -125,7 +126,9 @@ class Robot:
         if not np.all(np.isfinite(q)):
             raise RobotError(f"{name}: contains NaN or Inf: {q}")
         if within_limits:
-            tol = 1e-9
+            # A configuration computed in float32 (on a GPU, say) and clipped to a limit there
+            # lands up to one float32 rounding beyond the float64 limit: accept and clip that.
+            tol = 4 * np.finfo(np.float32).eps * np.maximum(1.0, np.maximum(np.abs(self.lower), np.abs(self.upper)))
             bad = (q < self.lower - tol) | (q > self.upper + tol)
             if np.any(bad):
                 j = int(np.argwhere(bad)[0][-1])
@@ -133,6 +136,7 @@ class Robot:
                     f"{name}: joint {self.joint_names[j]} = {q[..., j].ravel()[0]:.4f} is outside "
                     f"its limits [{self.lower[j]:.4f}, {self.upper[j]:.4f}]"
                 )
+            q = np.clip(q, self.lower, self.upper)
         return q
 
     def random_q(self, rng: np.random.Generator, n: int | None = None) -> np.ndarray:
