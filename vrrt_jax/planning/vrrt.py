@@ -146,7 +146,9 @@ class PlannerParams:
       once the best loss improved by less than the fraction ``stop_tolerance``
       over ``patience`` iterations; without it, once it changed by less than
       ``stop_tolerance`` (loss units) in each of ``patience`` consecutive
-      iterations (the paper's rule: ``stopping.PAPER_STOP``).
+      iterations (the paper's rule: ``stopping.PAPER_STOP``). The default,
+      3e-4 over 100, is the soonest-stopping rule that kept every success of
+      the GPU tuning run (``benchmarks/results/stop_rule_gpu_240_tune.md``).
     goal_loss: stop as soon as the best loss is at most this (-inf: never).
     max_iterations: iteration limit.
     """
@@ -165,7 +167,7 @@ class PlannerParams:
     hint_ratio: Any = 0.0
     rewire_radius: Any = 0.15
     edge_resolution: Any = 0.01
-    stop_tolerance: Any = 1e-4
+    stop_tolerance: Any = 3e-4
     patience: Any = 100
     relative_stop: Any = True
     goal_loss: Any = -float("inf")
