@@ -10,7 +10,8 @@ compilation cache on by default: a second ``vrrt demo`` starts warm. Where:
 4. ``$XDG_CACHE_HOME/vrrt_jax/jax`` (``~/.cache/vrrt_jax/jax``).
 
 The Python API never turns it on by itself (importing ``vrrt_jax`` has no
-such side effect): call ``enable`` or set JAX's own option.
+such side effect): call ``enable`` or set JAX's own option. ``enable`` also
+keeps the collision checkers' fits in a subfolder (``collision.stored_fit``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from __future__ import annotations
 import os
 
 import jax
+
+from vrrt_jax.collision import stored_fit
 
 OFF = ("off", "none", "0", "false", "no")
 
@@ -52,4 +55,6 @@ def enable(path: str | None) -> str | None:
     # Cache every program that took a second or more to compile (JAX's default), of any size.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # The collision checkers' fitted primitives and structural pairs beside it (seconds per robot on the host).
+    stored_fit.set_folder(os.path.join(path, "vrrt_checker"))
     return path

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from vrrt_jax.collision import stored_fit
 from vrrt_jax.collision.distances import capsule_capsule_rows, static_rows
 from vrrt_jax.collision.fitting import Primitives, fit_primitives
 from vrrt_jax.collision.geometry import CollisionError
@@ -237,7 +238,13 @@ _CHECKER_CACHE: dict = {}
 
 def _make_checker(robot, n_slots, padding, margin, backend, structural_threshold, structural_samples, seed,
                   exclude_pairs, max_pairs, fit_kwargs):
-    prims = fit_primitives(robot, padding, **fit_kwargs)
+    stored_key = None
+    if stored_fit.folder() is not None:
+        stored_key = stored_fit.fit_key(robot, dict(padding=padding, margin=margin, threshold=structural_threshold,
+                                                    samples=structural_samples, seed=seed, exclude=exclude_pairs,
+                                                    fit=sorted(fit_kwargs.items())))
+    stored = None if stored_key is None else stored_fit.load(stored_key)
+    prims = fit_primitives(robot, padding, **fit_kwargs) if stored is None else stored[0]
     candidates, adjacent = candidate_self_pairs(robot.model)
     excluded = [(b1, b2, "adjacent", float("nan")) for b1, b2 in adjacent]
     bid = lambda n: mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_BODY, n)
@@ -246,9 +253,14 @@ def _make_checker(robot, n_slots, padding, margin, backend, structural_threshold
     candidates = [p for p in candidates if p not in user]
     # First with every candidate pair, to find the structural ones (a cheap
     # jax-backend pass), then the checker itself.
-    pre = _build(robot, prims, 0, margin, "jax", candidates, excluded, None)
-    structural = structural_pairs(robot, pre.info.rows, lambda qs: _self_rows_host(pre, robot, qs), structural_samples,
-                                  structural_threshold, seed)
+    if stored is None:
+        pre = _build(robot, prims, 0, margin, "jax", candidates, excluded, None)
+        structural = structural_pairs(robot, pre.info.rows, lambda qs: _self_rows_host(pre, robot, qs),
+                                      structural_samples, structural_threshold, seed)
+        if stored_key is not None:
+            stored_fit.store(stored_key, prims, structural)
+    else:
+        structural = stored[1]
     checked = sorted(set(candidates) - {(b1, b2) for b1, b2, _, _ in structural})
     return _build(robot, prims, n_slots, margin, backend, checked, excluded + structural, max_pairs)
 
