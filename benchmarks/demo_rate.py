@@ -10,7 +10,8 @@ time per run, plus the image loss at the final pose and at the true goal
 search, decided the outcome), and the search's best loss after each
 iteration (to replay other stop rules on, ``planning.stopping.replay``).
 ``--set KEY=VALUE`` overrides a ``PlannerParams`` field of the demo's
-settings (tuning runs: choose on seeds the README does not report). Writes ``benchmarks/results/demo_rate_<device>.json``
+settings, ``--set config.KEY=VALUE`` a ``PlannerConfig`` one (tuning runs:
+choose on seeds the README does not report). Writes ``benchmarks/results/demo_rate_<device>.json``
 and ``.md`` after every run.
 """
 
@@ -29,7 +30,7 @@ import vrrt_jax  # noqa: F401
 from vrrt_jax.bench.methods import parse_overrides
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import default_settings, run_demo
-from vrrt_jax.planning.vrrt import PlannerParams
+from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -64,14 +65,19 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     p.add_argument("--tag", default="", help="suffix of the results file name (e.g. _panda)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
-                   help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005); repeatable")
+                   help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005), or "
+                        "a PlannerConfig field as config.NAME=VALUE; repeatable")
     args = p.parse_args(argv)
     settings = default_settings(args.size)
     overrides = parse_overrides(args.set)
-    unknown = set(overrides) - {f.name for f in dataclasses.fields(PlannerParams)}
+    config_overrides = {k.removeprefix("config."): v for k, v in overrides.items() if k.startswith("config.")}
+    param_overrides = {k: v for k, v in overrides.items() if not k.startswith("config.")}
+    unknown = ({f"config.{k}" for k in set(config_overrides) - {f.name for f in dataclasses.fields(PlannerConfig)}}
+               | (set(param_overrides) - {f.name for f in dataclasses.fields(PlannerParams)}))
     if unknown:
-        p.error(f"--set: not PlannerParams fields: {', '.join(sorted(unknown))}")
-    settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **overrides))
+        p.error(f"--set: not PlannerParams (or config.PlannerConfig) fields: {', '.join(sorted(unknown))}")
+    settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **param_overrides),
+                                   config=dataclasses.replace(settings.config, **config_overrides))
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})

@@ -302,3 +302,17 @@ def test_frontier_strategies_run():
         cfg = dataclasses.replace(CFG, frontier_strategy=strategy)
         r = plan_jit(cfg, PlannerParams(max_iterations=10), problem, jax.random.key(0))
         assert np.isfinite(float(r.final_loss))
+
+
+def test_separated_frontier_plans_and_reduces_to_the_plain_one():
+    """frontier_candidates > 0 with separation 0 grows the plain tree, node for node; a separation runs."""
+    problem, _ = ball_problem(wall=True)
+    params = PlannerParams(max_iterations=12, stop_tolerance=-1.0)
+    plain = plan_jit(CFG, params, problem, jax.random.key(2))
+    cfg = dataclasses.replace(CFG, frontier_candidates=256)
+    same = plan_jit(cfg, params, problem, jax.random.key(2))
+    np.testing.assert_array_equal(np.asarray(same.tree.q), np.asarray(plain.tree.q))
+    np.testing.assert_array_equal(np.asarray(same.tree.parent), np.asarray(plain.tree.parent))
+    apart = plan_jit(cfg, dataclasses.replace(params, frontier_separation=0.2), problem, jax.random.key(2))
+    assert np.isfinite(float(apart.final_loss)) and int(apart.tree.count) > 1
+    assert not np.array_equal(np.asarray(apart.tree.q), np.asarray(plain.tree.q))

@@ -7,6 +7,12 @@ A rank is drawn from the truncated geometric distribution
 
 with ``m = min(M, count)`` (the frontier of a young tree is smaller), or
 uniformly over the ranks, or uniformly among the ``top_k`` best ranks.
+
+A *separated* frontier (``frontier(..., candidates, separation)``, our
+extension) admits only nodes with no better node within ``separation``: once
+the lowest-loss nodes all lie in one basin (a pose that looks like the goal
+but is not it), the plain frontier holds nothing else, and gradient chains
+started elsewhere never rank high enough to be continued.
 """
 
 from __future__ import annotations
@@ -19,18 +25,36 @@ from vrrt_jax.planning.tree import Tree
 FRONTIER_STRATEGIES = ("geometric", "uniform", "topk")
 
 
-def frontier(tree: Tree, size: int, exclude: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+def frontier(tree: Tree, size: int, exclude: jax.Array | None = None, candidates: int = 0,
+             separation=0.0) -> tuple[jax.Array, jax.Array]:
     """The ``size`` best nodes by loss: (indices [M] ascending by loss, m [] valid count).
 
     exclude: optional [C] bool, nodes left out (``m`` counts only the others).
+    candidates, separation: with ``candidates`` > 0 (static), a *separated*
+      frontier (our extension, not the paper's): of the ``candidates`` best
+      nodes, only those with no better candidate within ``separation`` (rad,
+      Euclidean in C-space; traced) qualify, so one basin of the loss holds
+      one frontier slot per ``separation`` and other basins get the rest.
+      ``separation`` 0 gives the plain frontier.
     """
     size = min(size, tree.capacity)
     member = tree.valid & ~jnp.isnan(tree.loss)
     if exclude is not None:
         member = member & ~exclude
     loss = jnp.where(member, tree.loss, jnp.inf)
-    _, idx = jax.lax.top_k(-loss, size)
-    return idx.astype(jnp.int32), jnp.minimum(jnp.sum(member), size).astype(jnp.int32)
+    if candidates <= 0:
+        _, idx = jax.lax.top_k(-loss, size)
+        return idx.astype(jnp.int32), jnp.minimum(jnp.sum(member), size).astype(jnp.int32)
+    k = min(max(candidates, size), tree.capacity)
+    _, cand = jax.lax.top_k(-loss, k)  # ascending loss; ties by index
+    q = tree.q[cand]
+    d2 = jnp.sum(jnp.square(q[:, None, :] - q[None, :, :]), axis=-1)
+    rank = jnp.arange(k)
+    finite = jnp.isfinite(loss[cand])
+    better_near = (rank[None, :] < rank[:, None]) & finite[None, :] & (d2 < jnp.square(separation))
+    keep = finite & ~jnp.any(better_near, axis=1)
+    order = jnp.argsort(jnp.where(keep, rank, k + rank))[:size]
+    return cand[order].astype(jnp.int32), jnp.minimum(jnp.sum(keep), size).astype(jnp.int32)
 
 
 def sample_geometric_rank(key: jax.Array, kappa: jax.Array, m: jax.Array, shape=()) -> jax.Array:

@@ -60,6 +60,10 @@ class PlannerConfig:
     batch_size: expansions per iteration (the paper's 32).
     frontier_size: M, the number of lowest-loss nodes in the frontier.
     frontier_strategy: "geometric" (paper), "uniform" or "topk" (Tab. S1).
+    frontier_candidates: 0 (paper): the frontier is the ``frontier_size``
+      lowest-loss nodes. K > 0: a separated frontier (our extension,
+      ``planning.frontier``) drawn from the K lowest-loss nodes, with
+      ``PlannerParams.frontier_separation``.
     optimizer: inherited optimizer state, one of ``optimizers.OPTIMIZERS``.
     edge_points: configurations checked per tree edge (ends included);
       with ``edge_resolution`` this bounds the longest edge accepted.
@@ -90,6 +94,7 @@ class PlannerConfig:
     batch_size: int = 32
     frontier_size: int = 200
     frontier_strategy: str = "geometric"
+    frontier_candidates: int = 0
     optimizer: str = "adam"
     edge_points: int = 13
     rewire_neighbours: int = 8
@@ -112,6 +117,8 @@ class PlannerConfig:
             raise ValueError(f"capacity ({self.capacity}) must exceed batch_size ({self.batch_size})")
         if self.edge_points < 2 or self.shortcut_points < 2:
             raise ValueError("edge_points and shortcut_points must be at least 2")
+        if self.frontier_candidates < 0:
+            raise ValueError(f"frontier_candidates must be >= 0 (0: the paper's frontier), got {self.frontier_candidates}")
         if self.progress_every < 0:
             raise ValueError(f"progress_every must be >= 0 (0: no progress reports), got {self.progress_every}")
         if self.render_chunk is not None and not 0 <= self.render_chunk <= self.batch_size:
@@ -138,6 +145,9 @@ class PlannerParams:
     rho: radius of the exploration ball around frontier nodes (rad).
     beta1, beta2, momentum, opt_eps: optimizer hyperparameters.
     top_k: K for the "topk" frontier strategy.
+    frontier_separation: with ``PlannerConfig.frontier_candidates`` > 0, the
+      least C-space distance (rad) from a frontier node to any better
+      candidate (0: the plain frontier).
     hint_ratio: share of exploiting slots steered toward the hint (if given).
     rewire_radius: RRT* neighbourhood radius (rad).
     edge_resolution: largest per-joint gap between edge checks (rad).
@@ -164,6 +174,7 @@ class PlannerParams:
     momentum: Any = 0.9
     opt_eps: Any = 1e-8
     top_k: Any = 10
+    frontier_separation: Any = 0.0
     hint_ratio: Any = 0.0
     rewire_radius: Any = 0.15
     edge_resolution: Any = 0.01
@@ -299,7 +310,8 @@ def _expand(config: PlannerConfig, params: PlannerParams, problem: Problem, tree
     B = config.batch_size
     d = problem.q_start.shape[-1]
     keys = jax.random.split(key, 6)
-    front_idx, m = frontier_lib.frontier(tree, config.frontier_size)
+    separated = dict(candidates=config.frontier_candidates, separation=params.frontier_separation)
+    front_idx, m = frontier_lib.frontier(tree, config.frontier_size, **separated)
     rank = frontier_lib.sample_ranks(keys[0], config.frontier_strategy, params.kappa, m, params.top_k, (B,))
     front_node = front_idx[rank]
     from_frontier = jax.random.uniform(keys[1], (B,)) < params.frontier_ratio
@@ -318,7 +330,7 @@ def _expand(config: PlannerConfig, params: PlannerParams, problem: Problem, tree
     k_open, k_around = jax.random.split(keys[5])
     if config.exploit_once:
         exploited = exploited_nodes(tree)
-        open_idx, m_open = frontier_lib.frontier(tree, config.frontier_size, exclude=exploited)
+        open_idx, m_open = frontier_lib.frontier(tree, config.frontier_size, exclude=exploited, **separated)
         open_rank = frontier_lib.sample_ranks(k_open, config.frontier_strategy, params.kappa, jnp.maximum(m_open, 1),
                                               params.top_k, (B,))
         exploit_front = jnp.where(m_open > 0, open_idx[open_rank], front_node)
