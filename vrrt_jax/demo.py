@@ -54,13 +54,13 @@ def default_settings(size: int | None = None) -> DemoSettings:
         return DemoSettings(size or 480, PlannerConfig(capacity=8192, batch_size=32), PlannerParams(max_iterations=600))
     # On the CPU: search at 96^2 and polish on the goal at 192^2, where the shipped models' loss minimum
     # lies closer to the true pose (benchmarks/model_bias.py); a tree of 4096 nodes grown 16 per
-    # iteration (full after 256 iterations), ended earlier by the default stop rule once the search
-    # stalls (BENCHMARKS.md, section 7).
+    # iteration (full after 256 iterations), ended earlier once the best loss has improved by less
+    # than 1 % over 50 iterations: the rule chosen on tuning seeds 20-29 (BENCHMARKS.md, section 7).
     size = size or 96
     return DemoSettings(
         size,
         PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
-        PlannerParams(max_iterations=256),
+        PlannerParams(max_iterations=256, stop_tolerance=0.01, patience=50),
         refine_size=2 * size if size <= 128 else None,
     )
 
