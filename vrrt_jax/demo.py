@@ -94,7 +94,8 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     """
     robot = get_robot(robot_name)
     settings = default_settings(size) if settings is None else settings
-    checker = make_checker(robot, n_slots=10)
+    # On the CPU the hand-written distances (the same rows and values as MJX's) run faster.
+    checker = make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
                       refine_size=settings.refine_size)
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
