@@ -60,6 +60,11 @@ def test_overrides_route_to_groups_and_errors_name_the_setting():
     chunked = M.METHODS["vrrt"].with_overrides({"render_chunk": 8})
     assert chunked.planner_config().render_chunk == 8 and "render_chunk" not in chunked.settings()["config"]
     assert chunked.settings_hash() == M.METHODS["vrrt"].settings_hash()
+    # An extension at its off value is the plain planner: not recorded, the same hash; on, recorded.
+    off = M.METHODS["vrrt"].with_overrides({"frontier_candidates": 0, "frontier_separation": 0.0})
+    assert off.settings_hash() == M.METHODS["vrrt"].settings_hash()
+    on = M.METHODS["vrrt"].with_overrides({"frontier_candidates": 512, "frontier_separation": 0.2})
+    assert on.settings()["config"]["frontier_candidates"] == 512 and on.settings()["params"]["frontier_separation"] == 0.2
     with pytest.raises(ValueError, match="--set: unknown setting 'capacty'"):
         M.METHODS["vrrt"].with_overrides({"capacty": 3})
     with pytest.raises(ValueError, match="--set: unknown setting 'params.capacity'"):

@@ -58,6 +58,9 @@ HINT_RATIO = 0.1
 # tree with and without them): left out of the recorded settings and their hash, so a run can be
 # resumed with another value (``vrrt bench run --set config.render_chunk=8``).
 MEMORY_ONLY_CONFIG = ("render_chunk",)
+# Extensions that are off at these values run the code path they were added beside, node for node
+# (tests/test_planning.py): recorded only when on, so adding one leaves earlier runs resumable.
+NEUTRAL_WHEN = {"config": {"frontier_candidates": 0}, "params": {"frontier_separation": 0.0}}
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(PlannerConfig)}
 _PARAM_FIELDS = {f.name for f in dataclasses.fields(PlannerParams)}
@@ -136,9 +139,9 @@ class Method:
             config = dataclasses.asdict(self.planner_config())
             for name in MEMORY_ONLY_CONFIG:  # how much is evaluated at once, not what: the same results
                 config.pop(name)
-            out["config"] = config
+            out["config"] = _without_neutral(config, NEUTRAL_WHEN["config"])
         if "params" in groups:
-            out["params"] = _plain(dataclasses.asdict(self.planner_params()))
+            out["params"] = _without_neutral(_plain(dataclasses.asdict(self.planner_params())), NEUTRAL_WHEN["params"])
         if "descent" in groups:
             out["descent"] = _plain(dataclasses.asdict(self.descent_params()))
         if "rrt" in groups:
@@ -302,6 +305,10 @@ def resolve_methods(spec: str) -> list[Method]:
     if not names:
         raise ValueError("--methods: no method given")
     return [get_method(n) for n in names]
+
+
+def _without_neutral(settings: dict, neutral: Mapping[str, Any]) -> dict:
+    return {k: v for k, v in settings.items() if not (k in neutral and v == neutral[k])}
 
 
 def parse_overrides(items) -> dict[str, Any]:
