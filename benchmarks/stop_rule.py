@@ -113,6 +113,7 @@ def main(argv=None) -> int:
     if not results:
         raise SystemExit("no replayable records (run with --set stop_tolerance=-1)")
     chosen = evaluated or choose(results, rules, args.max_loss, args.min_successes)
+    label = "evaluated" if evaluated else "chosen"
     devices = sorted({str(r.get("device")) for r in records})
     sizes = sorted({int(r.get("image_size", 0)) for r in records})
     tasks = sorted({r["task_id"] for r in records})
@@ -126,7 +127,7 @@ def main(argv=None) -> int:
                      f"{f['seconds']:.2f}", f"{f['error']:.3f}", "–"])
         for rule in rules:
             x = m["relative"][rule_key(*rule)]
-            mark = (" **(evaluated)**" if evaluated else " **(chosen)**") if rule == chosen else ""
+            mark = f" **({label})**" if rule == chosen else ""
             rows.append(["", f"relative {rule[1]:g} over {rule[0]}{mark}", f["n"], f"{x['sr']:.1f}", f"{x['iteration']:.0f}",
                          f"{x['seconds']:.2f}", f"{x['error']:.3f}", x["fired"]])
         x = m["paper"]
@@ -148,9 +149,9 @@ def main(argv=None) -> int:
              "together), or no rule keeps enough of its successes.\n"))
     stem = os.path.join(args.out, "stop_rule" + (f"_{args.tag}" if args.tag else ""))
     chosen_json = None if chosen is None else {"patience": chosen[0], "stop_tolerance": chosen[1]}
-    write_results(stem, {**meta, "results": results, ("evaluated" if evaluated else "chosen"): chosen_json}, md)
+    write_results(stem, {**meta, "results": results, label: chosen_json}, md)
     print(md)
-    print(json.dumps({"evaluated" if evaluated else "chosen": chosen_json}))
+    print(json.dumps({label: chosen_json}))
     return 0
 
 

@@ -16,6 +16,7 @@ ignored and refitted.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -41,7 +42,9 @@ def folder() -> str | None:
     return _FOLDER
 
 
+@functools.cache
 def _code_digest() -> str:
+    """Digest of the collision code a fit depends on (read once per process)."""
     h = hashlib.sha256()
     here = os.path.dirname(__file__)
     for name in _CODE:
