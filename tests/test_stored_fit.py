@@ -1,6 +1,8 @@
 """Stored checker fits (collision.stored_fit): exact round trip, the same checker from a stored fit, misses refit."""
 
 import json
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -19,9 +21,10 @@ ARGS = dict(n_slots=2, padding=0.005, margin=0.05, backend="jax", structural_thr
 
 @pytest.fixture
 def folder(tmp_path):
+    before = stored_fit.folder()  # an in-process `vrrt` command earlier in this worker may have set one
     stored_fit.set_folder(str(tmp_path / "fits"))
     yield tmp_path / "fits"
-    stored_fit.set_folder(None)
+    stored_fit.set_folder(before)
 
 
 def test_primitives_round_trip_exactly():
@@ -66,4 +69,9 @@ def test_another_argument_misses_and_a_broken_file_is_refitted(folder):
 
 
 def test_off_by_default():
-    assert stored_fit.folder() is None
+    """Importing the package (the Python API) stores nothing; only the command line turns it on.
+    In a fresh interpreter: in this one a `vrrt` command run by another test may have set a folder."""
+    code = ("import vrrt_jax, vrrt_jax.api; from vrrt_jax.collision import stored_fit; "
+            "print(stored_fit.folder())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
+    assert out.stdout.strip() == "None"
