@@ -60,7 +60,9 @@ HINT_RATIO = 0.1
 MEMORY_ONLY_CONFIG = ("render_chunk",)
 # Extensions that are off at these values run the code path they were added beside, node for node
 # (tests/test_planning.py): recorded only when on, so adding one leaves earlier runs resumable.
-NEUTRAL_WHEN = {"config": {"frontier_candidates": 0}, "params": {"frontier_separation": 0.0}}
+NEUTRAL_WHEN = {"config": {"frontier_candidates": 0, "joint_jumps": 0}, "params": {"frontier_separation": 0.0}}
+# Fields read only while a PlannerConfig extension is on (they name it): recorded only then.
+USED_ONLY_WITH = {"config": {"jump_points": "joint_jumps"}, "params": {"jump_radius": "joint_jumps"}}
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(PlannerConfig)}
 _PARAM_FIELDS = {f.name for f in dataclasses.fields(PlannerParams)}
@@ -139,13 +141,13 @@ class Method:
             config = dataclasses.asdict(self.planner_config())
             for name in MEMORY_ONLY_CONFIG:  # how much is evaluated at once, not what: the same results
                 config.pop(name)
-            out["config"] = _without_neutral(config, NEUTRAL_WHEN["config"])
+            out["config"] = self._recorded("config", config)
         if "params" in groups:
-            out["params"] = _without_neutral(_plain(dataclasses.asdict(self.planner_params())), NEUTRAL_WHEN["params"])
+            out["params"] = self._recorded("params", _plain(dataclasses.asdict(self.planner_params())))
         if "descent" in groups:
             out["descent"] = _plain(dataclasses.asdict(self.descent_params()))
         if "rrt" in groups:
-            out["rrt"] = _plain(dataclasses.asdict(self.rrt_params()))
+            out["rrt"] = self._recorded("params", _plain(dataclasses.asdict(self.rrt_params())))
         if self.hint_noise is not None:
             out["hint_noise"] = self.hint_noise
         if self.source is not None:
@@ -153,6 +155,14 @@ class Method:
         if self.refine_factor is not None:
             out["refine"] = {"factor": int(self.refine_factor), **dataclasses.asdict(self.refine_config())}
         return out
+
+    def _recorded(self, group: str, settings: dict) -> dict:
+        """``settings`` of ``group`` ("config" or "params") as recorded: without extensions at their off
+        values and without the fields of an extension that is off."""
+        config = self.planner_config()
+        off = {name for name, value in NEUTRAL_WHEN["config"].items() if getattr(config, name) == value}
+        return {k: v for k, v in _without_neutral(settings, NEUTRAL_WHEN[group]).items()
+                if USED_ONLY_WITH[group].get(k) not in off}
 
     def settings_hash(self) -> str:
         return hashlib.sha1(json.dumps(self.settings(), sort_keys=True).encode()).hexdigest()[:12]

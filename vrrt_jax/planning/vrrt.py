@@ -5,7 +5,10 @@ One planning iteration expands a batch of ``B`` parents (paper Sec. 3):
 * a share ``explore_ratio`` of the slots *explores*: a target is drawn either
   around a frontier node (uniform in a ball of radius ``rho``) or uniformly in
   the joint limits, the nearest node steers ``step_size`` toward it, and the
-  child starts from a zero optimizer state;
+  child starts from a zero optimizer state. With ``joint_jumps`` > 0 (our
+  extension, off by default) that many of these slots instead move one
+  joint of a frontier node, drawn at random, to a random value up to
+  ``jump_radius`` away, over an edge checked at ``jump_points`` points;
 * the other slots *exploit*: the parent (a frontier node, or the node nearest
   to a uniform sample) takes one optimizer step on its cached visual gradient,
   and the child inherits the updated state (inertial gradient expansion).
@@ -81,6 +84,19 @@ class PlannerConfig:
       yet exploited, and a slot whose parent was exploited already (a
       nearest-node parent, or one drawn twice in a batch) explores around it
       instead. The paper does not say; False gives the plain rule.
+    joint_jumps: J, exploring slots per iteration that *jump* (our extension;
+      0, the paper's: none): the child is a frontier node (drawn like the
+      other frontier parents) with one random joint moved to a value uniform
+      within ``PlannerParams.jump_radius`` of it and the limits, attached to
+      it by one straight edge. A pose that looks like the goal except for one
+      joint (most often a wrist a quarter or half turn off:
+      ``benchmarks/BENCHMARKS.md``, section 10) is a local minimum of the
+      image loss that steps of ``step_size`` toward targets in the ball of
+      radius ``rho``, which move each joint by about ``rho / sqrt(d)``, rarely
+      leave; a jump samples the loss along that joint in one node.
+    jump_points: configurations checked along a jump's edge (ends
+      included); with ``edge_resolution`` this bounds the longest jump
+      accepted (the default, 316 at 0.01 rad, is 3.15 rad).
     render_chunk: render the ``batch_size`` new nodes of an iteration this
       many at a time (``lax.map``) instead of all at once (0). Bounds memory:
       at 480² the 32 x 32 renders of 32 problems planned at once need 86 GiB,
@@ -103,6 +119,8 @@ class PlannerConfig:
     history_length: int = 2048
     progress_every: int = 0
     exploit_once: bool = True
+    joint_jumps: int = 0
+    jump_points: int = 316
     render_chunk: int | None = None
 
     def __post_init__(self):
@@ -117,6 +135,8 @@ class PlannerConfig:
             raise ValueError(f"capacity ({self.capacity}) must exceed batch_size ({self.batch_size})")
         if self.edge_points < 2 or self.shortcut_points < 2:
             raise ValueError("edge_points and shortcut_points must be at least 2")
+        if not 0 <= self.joint_jumps <= self.batch_size:
+            raise ValueError(f"joint_jumps must be in [0, batch_size={self.batch_size}] (0: none), got {self.joint_jumps}")
         if self.frontier_candidates < 0:
             raise ValueError(f"frontier_candidates must be >= 0 (0: the paper's frontier), got {self.frontier_candidates}")
         if self.progress_every < 0:
@@ -148,6 +168,8 @@ class PlannerParams:
     frontier_separation: with ``PlannerConfig.frontier_candidates`` > 0, the
       least C-space distance (rad) from a frontier node to any better
       candidate (0: the plain frontier).
+    jump_radius: with ``PlannerConfig.joint_jumps`` > 0, the largest move of
+      a jump's joint (rad).
     hint_ratio: share of exploiting slots steered toward the hint (if given).
     rewire_radius: RRT* neighbourhood radius (rad).
     edge_resolution: largest per-joint gap between edge checks (rad).
@@ -175,6 +197,7 @@ class PlannerParams:
     opt_eps: Any = 1e-8
     top_k: Any = 10
     frontier_separation: Any = 0.0
+    jump_radius: Any = 3.14159
     hint_ratio: Any = 0.0
     rewire_radius: Any = 0.15
     edge_resolution: Any = 0.01
@@ -306,7 +329,10 @@ def steer(q_from: jax.Array, q_to: jax.Array, step) -> jax.Array:
 
 
 def _expand(config: PlannerConfig, params: PlannerParams, problem: Problem, tree: Tree, key: jax.Array):
-    """Propose one batch of children: (q [B, d], parent [B], opt_state [B], kind [B])."""
+    """Propose one batch of children: (q [B, d], parent [B], opt_state [B], kind [B]).
+
+    With ``config.joint_jumps`` = J > 0, the first J slots are jumps (their edges need the long check).
+    """
     B = config.batch_size
     d = problem.q_start.shape[-1]
     keys = jax.random.split(key, 6)
@@ -354,10 +380,32 @@ def _expand(config: PlannerConfig, params: PlannerParams, problem: Problem, tree
 
     q_new = jnp.where(explores[:, None], q_explore, jnp.where(hints[:, None], q_hint, q_exploit))
     parent = jnp.where(explores, p_explore, jnp.where(hints, front_node, p_exploit))
+    if config.joint_jumps > 0:
+        J = config.joint_jumps
+        q_jump = joint_jump(jax.random.fold_in(key, 7), tree.q[front_node[:J]], problem.lower, problem.upper,
+                            params.jump_radius)
+        q_new = q_new.at[:J].set(q_jump)
+        parent = parent.at[:J].set(front_node[:J])
+        explores = explores.at[:J].set(True)
+        exploits = exploits.at[:J].set(False)
+        hints = hints.at[:J].set(False)
     zero = optimizers.zero_like_batch(config.optimizer, params, q_new)
     state = optimizers.select_state(~exploits, zero, state_exploit)
     kind = jnp.where(explores, EXPLORE, jnp.where(hints, HINT, EXPLOIT)).astype(jnp.int32)
     return q_new, parent, state, kind
+
+
+def joint_jump(key: jax.Array, q: jax.Array, lower: jax.Array, upper: jax.Array, radius) -> jax.Array:
+    """[J, d]: each row of ``q`` [J, d] with one random joint moved to a value uniform in
+    [q - radius, q + radius] within the limits [d]."""
+    J, d = q.shape
+    k_joint, k_value = jax.random.split(key)
+    joint = jax.random.randint(k_joint, (J,), 0, d)
+    row = jnp.arange(J)
+    lo = jnp.maximum(lower[joint], q[row, joint] - radius)
+    hi = jnp.minimum(upper[joint], q[row, joint] + radius)
+    value = lo + (hi - lo) * jax.random.uniform(k_value, (J,))
+    return q.at[row, joint].set(value)
 
 
 def exploited_nodes(tree: Tree) -> jax.Array:
@@ -391,7 +439,13 @@ def _iteration(config: PlannerConfig, params: PlannerParams, problem: Problem, c
         nb_idx, nb_dist, usable = neighbours(tree, safe_q, config.rewire_neighbours, params.rewire_radius)
         starts = jnp.concatenate([starts, tree.q[nb_idx]], axis=1)
     edges_free = jax.vmap(edge_free)(starts, jnp.broadcast_to(safe_q[:, None, :], starts.shape))
-    keep = in_limits & moved & finite & edges_free[:, 0]
+    parent_edge_free = edges_free[:, 0]
+    if config.joint_jumps > 0:  # the jumps' long edges, checked at jump_points points
+        J = config.joint_jumps
+        jump_free = jax.vmap(lambda a, b: segment_free(node_free, a, b, config.jump_points, params.edge_resolution))(
+            tree.q[parent[:J]], safe_q[:J])
+        parent_edge_free = parent_edge_free.at[:J].set(jump_free)
+    keep = in_limits & moved & finite & parent_edge_free
 
     q_eval = jnp.where(carry.rooted, safe_q, tree.q[0])
     render_chunk = config.resolved_render_chunk()
