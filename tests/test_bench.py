@@ -65,6 +65,13 @@ def test_overrides_route_to_groups_and_errors_name_the_setting():
     assert off.settings_hash() == M.METHODS["vrrt"].settings_hash()
     on = M.METHODS["vrrt"].with_overrides({"frontier_candidates": 512, "frontier_separation": 0.2})
     assert on.settings()["config"]["frontier_candidates"] == 512 and on.settings()["params"]["frontier_separation"] == 0.2
+    # The jumps' fields are recorded only while jumps are on (their radius and edge points mean nothing off).
+    assert "jump_radius" not in M.METHODS["vrrt"].settings()["params"]
+    assert "jump_points" not in M.METHODS["vrrt"].settings()["config"]
+    assert M.METHODS["vrrt"].with_overrides({"jump_radius": 1.0}).settings_hash() == M.METHODS["vrrt"].settings_hash()
+    jumps = M.METHODS["vrrt"].with_overrides({"joint_jumps": 2}).settings()
+    assert jumps["config"]["joint_jumps"] == 2 and jumps["config"]["jump_points"] == 316
+    assert jumps["params"]["jump_radius"] > 3.14
     with pytest.raises(ValueError, match="--set: unknown setting 'capacty'"):
         M.METHODS["vrrt"].with_overrides({"capacty": 3})
     with pytest.raises(ValueError, match="--set: unknown setting 'params.capacity'"):

@@ -8,13 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-from planning_fixtures import ball_problem
+from planning_fixtures import CSpaceBalls, ball_problem
 
 from vrrt_jax.planning import frontier as F
 from vrrt_jax.planning import optimizers
 from vrrt_jax.planning.rrt_star import segment_free
 from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, ROOT, init_tree, insert, recompute_costs
-from vrrt_jax.planning.vrrt import CAPACITY, CONVERGED, MAX_ITERATIONS, PlannerConfig, PlannerParams, plan
+from vrrt_jax.planning.vrrt import (CAPACITY, CONVERGED, MAX_ITERATIONS, PlannerConfig, PlannerParams, Problem,
+                                    joint_jump, plan)
 
 CFG = PlannerConfig(capacity=1024, batch_size=16, frontier_size=64, history_length=256, shortcut_attempts=50)
 plan_jit = jax.jit(plan, static_argnums=0)
@@ -316,3 +317,75 @@ def test_separated_frontier_plans_and_reduces_to_the_plain_one():
     apart = plan_jit(cfg, dataclasses.replace(params, frontier_separation=0.2), problem, jax.random.key(2))
     assert np.isfinite(float(apart.final_loss)) and int(apart.tree.count) > 1
     assert not np.array_equal(np.asarray(apart.tree.q), np.asarray(plain.tree.q))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class OneJointTrap:
+    """Squared error in every joint but the last, whose term has its best minimum at the goal and a worse one a
+    half turn away (a wrist whose tool looks alike after a half turn)."""
+
+    q_goal: jax.Array
+
+    def value(self, q):
+        x = q[-1] - self.q_goal[-1]
+        return jnp.mean(jnp.square(q[:-1] - self.q_goal[:-1])) + 0.05 * (1 - jnp.cos(2 * x)) + 0.02 * (1 - jnp.cos(x))
+
+    def value_and_grad(self, q):
+        return jax.value_and_grad(self.value)(q)
+
+
+def one_joint_trap(centers=None, radii=None):
+    d = 7
+    lower, upper = -jnp.pi * jnp.ones(d), jnp.pi * jnp.ones(d)
+    q_goal = jnp.array([0.3, -0.2, 0.4, 0.1, -0.3, 0.2, -1.6])
+    q_start = jnp.zeros(d).at[-1].set(1.5)  # in the worse basin of the last joint
+    centers = jnp.full((1, d), 10.0) if centers is None else centers
+    radii = jnp.array([0.3]) if radii is None else radii
+    return Problem(q_start, lower, upper, OneJointTrap(q_goal), CSpaceBalls(centers, radii, lower, upper),
+                   jnp.zeros(d), jnp.asarray(False)), q_goal
+
+
+def test_joint_jump_moves_one_joint_within_radius_and_limits():
+    q = jnp.array([[0.0, 2.9, -1.0]] * 4000)
+    lower, upper = jnp.array([-1.0, -3.0, -3.0]), jnp.array([1.0, 3.0, 3.0])
+    out = np.asarray(joint_jump(jax.random.key(0), q, lower, upper, 0.5))
+    moved = np.abs(out - np.asarray(q)) > 0
+    assert moved.sum(axis=1).max() == 1 and moved.sum() > 3900  # one joint each (a draw may land on the old value)
+    assert np.all(np.bincount(moved.argmax(axis=1)[moved.any(axis=1)], minlength=3) > 1100)  # every joint
+    assert np.all(np.abs(out - np.asarray(q)) <= 0.5 + 1e-6)
+    assert np.all(out >= np.asarray(lower)) and np.all(out <= np.asarray(upper))
+    second = out[moved[:, 1], 1]  # uniform in [2.4, 3.0]: the limit cuts the interval, most moves go down
+    assert second.max() <= 3.0 and 0.78 < (second < 2.9).mean() < 0.88
+    with pytest.raises(ValueError, match="joint_jumps"):
+        PlannerConfig(batch_size=16, joint_jumps=17)
+
+
+def test_joint_jumps_leave_a_one_joint_local_minimum():
+    """The last joint starts in the worse of its two basins: steps toward the rho-ball never cross the barrier,
+    jumps do (BENCHMARKS.md, section 10: the Panda's wrist a half turn off)."""
+    problem, q_goal = one_joint_trap()
+    cfg = PlannerConfig(capacity=2048, batch_size=16, frontier_size=64, history_length=128, shortcut_attempts=10)
+    params = PlannerParams(max_iterations=100, stop_tolerance=-1.0)
+    for seed in range(3):
+        err = {J: float(np.abs(np.asarray(plan_jit(dataclasses.replace(cfg, joint_jumps=J), params, problem,
+                                                   jax.random.key(seed)).final_q) - np.asarray(q_goal)).mean())
+               for J in (0, 2)}
+        assert err[0] > 0.4 and err[2] < 0.02, (seed, err)
+
+
+def test_joint_jump_edges_are_checked():
+    """A ball across the last joint's line between the two basins: every edge of the tree, the jumps' long ones
+    included, is free when checked densely."""
+    centre = jnp.array([[0.3, -0.2, 0.4, 0.1, -0.3, 0.2, 0.0]])
+    problem, _ = one_joint_trap(centre, jnp.array([0.25]))
+    cfg = PlannerConfig(capacity=1024, batch_size=16, frontier_size=64, history_length=64, shortcut_attempts=10,
+                        joint_jumps=4)
+    r = jax.tree.map(np.asarray, plan_jit(cfg, PlannerParams(max_iterations=40, stop_tolerance=-1.0), problem,
+                                          jax.random.key(0)))
+    n = int(r.tree.count)
+    a, b = r.tree.q[r.tree.parent[1:n]], r.tree.q[1:n]
+    long_edges = np.abs(b - a).max(axis=1) > 0.12
+    assert long_edges.sum() > 20  # jumps were taken
+    points = a[:, None] + np.linspace(0, 1, 400)[None, :, None] * (b - a)[:, None]
+    assert np.all(jax.vmap(jax.vmap(problem.validity.node_free))(jnp.asarray(points)))
