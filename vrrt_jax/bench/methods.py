@@ -28,10 +28,12 @@ The ablations of the paper (all on top of ``vrrt``):
   and a share ``hint_ratio = 0.1`` of the exploiting slots steers a frontier
   node toward it (the paper gives no ratio; 0.1 is RRT's usual goal bias).
 
-Our extension, reported as its own row and never mixed with the paper's
+Our extensions, reported as their own rows and never mixed with the paper's
 method: ``vrrt_polish2x``, vRRT searching at the run's image size and then
 polishing on the goal at twice that size (``planning.refine.refine_plan``, as
-``vrrt demo`` does on the CPU).
+``vrrt demo`` does on the CPU); ``vrrt_jumps``, vRRT with two of its 32 slots
+per iteration jumping one joint of a frontier node (``PlannerConfig.joint_jumps``);
+``vrrt_jumps_polish2x``, both.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ BASE_PARAMS: dict[str, Any] = {}
 BASE_DESCENT: dict[str, Any] = {}
 BASE_RRT: dict[str, Any] = {}
 HINT_RATIO = 0.1
+JOINT_JUMPS = 2  # jumping slots of the 32 per iteration in the extension rows (PlannerConfig.joint_jumps)
 # PlannerConfig fields that change memory use, not results (tests/test_planning.py plans the same
 # tree with and without them): left out of the recorded settings and their hash, so a run can be
 # resumed with another value (``vrrt bench run --set config.render_chunk=8``).
@@ -219,6 +222,10 @@ def _registry() -> dict[str, Method]:
         Method("rrt_star_to_vrrt", "rrt_star_to", source="vrrt", label="RRT* w/ vRRT goal"),
         Method("rrt_star_to_dr_robot", "rrt_star_to", source="dr_robot", label="RRT* w/ Dr.Robot goal"),
         Method("vrrt_polish2x", "vrrt", refine_factor=2, label="vRRT + polish at 2x size (ours, not the paper's)"),
+        Method("vrrt_jumps", "vrrt", config={"joint_jumps": JOINT_JUMPS},
+               label="vRRT + joint jumps (ours, not the paper's)"),
+        Method("vrrt_jumps_polish2x", "vrrt", config={"joint_jumps": JOINT_JUMPS}, refine_factor=2,
+               label="vRRT + joint jumps + polish at 2x size (ours)"),
     ]
     for r in (0.1, 0.5, 0.7, 0.9):  # r = 0.3 is vrrt
         methods.append(Method(f"vrrt_r{r:g}", "vrrt", params={"explore_ratio": r}, label=f"r = {r:g}"))
@@ -277,7 +284,7 @@ def _names(rows) -> tuple[str, ...]:
 
 
 # Method groups for ``--methods`` (what to run for each table).
-EXTENSION_METHODS = ("vrrt_polish2x",)  # our rows, reported beside the paper's method, never as it
+EXTENSION_METHODS = ("vrrt_polish2x", "vrrt_jumps", "vrrt_jumps_polish2x")  # our rows, reported beside the paper's method, never as it
 
 GROUPS = {
     "table1": TABLE1_METHODS,
