@@ -65,6 +65,10 @@ def test_overrides_route_to_groups_and_errors_name_the_setting():
     assert off.settings_hash() == M.METHODS["vrrt"].settings_hash()
     on = M.METHODS["vrrt"].with_overrides({"frontier_candidates": 512, "frontier_separation": 0.2})
     assert on.settings()["config"]["frontier_candidates"] == 512 and on.settings()["params"]["frontier_separation"] == 0.2
+    # The long shortcut is recorded; one chunk (the shortcut before it) is not, so earlier runs resume with it.
+    assert M.METHODS["vrrt"].settings()["config"]["shortcut_chunks"] == 16
+    old = M.METHODS["vrrt"].with_overrides({"shortcut_chunks": 1})
+    assert "shortcut_chunks" not in old.settings()["config"] and old.settings_hash() != M.METHODS["vrrt"].settings_hash()
     # The jumps' fields are recorded only while jumps are on (their radius and edge points mean nothing off).
     assert "jump_radius" not in M.METHODS["vrrt"].settings()["params"]
     assert "jump_points" not in M.METHODS["vrrt"].settings()["config"]

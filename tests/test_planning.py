@@ -12,7 +12,8 @@ from planning_fixtures import CSpaceBalls, ball_problem
 
 from vrrt_jax.planning import frontier as F
 from vrrt_jax.planning import optimizers
-from vrrt_jax.planning.rrt_star import segment_free
+from vrrt_jax.planning.rrt_star import long_segment_free, segment_free
+from vrrt_jax.planning.shortcut import path_length, shortcut
 from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, ROOT, init_tree, insert, recompute_costs
 from vrrt_jax.planning.vrrt import (CAPACITY, CONVERGED, MAX_ITERATIONS, PlannerConfig, PlannerParams, Problem,
                                     joint_jump, plan)
@@ -389,3 +390,44 @@ def test_joint_jump_edges_are_checked():
     assert long_edges.sum() > 20  # jumps were taken
     points = a[:, None] + np.linspace(0, 1, 400)[None, :, None] * (b - a)[:, None]
     assert np.all(jax.vmap(jax.vmap(problem.validity.node_free))(jnp.asarray(points)))
+
+
+def test_long_segment_free_is_segment_free_in_one_chunk_and_checks_long_segments_finely():
+    balls = CSpaceBalls(jnp.array([[1.5, 0.0]]), jnp.array([0.004]), -10 * jnp.ones(2), 10 * jnp.ones(2))
+    rng = np.random.default_rng(0)
+    wide = CSpaceBalls(jnp.array([[1.5, 0.0]]), jnp.array([0.3]), -10 * jnp.ones(2), 10 * jnp.ones(2))
+    starts = rng.uniform([1.0, -0.5], [2.0, 0.5], (400, 2))
+    ends = jnp.asarray(np.stack([starts, starts + rng.uniform(-0.2, 0.2, (400, 2))]), jnp.float32)
+    one_chunk = np.asarray(jax.vmap(lambda a, b: long_segment_free(wide.node_free, a, b, 16, 0.01, 1))(*ends))
+    plain = np.asarray(jax.vmap(lambda a, b: segment_free(wide.node_free, a, b, 16, 0.01))(*ends))
+    np.testing.assert_array_equal(one_chunk, plain)  # one chunk: exactly segment_free
+    assert 50 < plain.sum() < 350  # free, blocked and too long all occur
+    a, b = jnp.zeros(2), jnp.array([3.0, 0.0])  # passes through a ball 8 mm wide
+    assert not bool(segment_free(balls.node_free, a, b, 16, 0.01))  # too long for 16 points
+    assert not bool(long_segment_free(balls.node_free, a, b, 16, 0.01, 20))  # 20 chunks of 15 steps: 0.01 rad apart
+    clear = jnp.array([3.0, 0.05])
+    assert bool(long_segment_free(balls.node_free, a, clear, 16, 0.01, 20))  # misses it: free
+    assert not bool(long_segment_free(balls.node_free, a, clear, 16, 0.01, 19))  # more than 19 chunks: refused
+    # The 15-step spacing would step over the ball: the check really is at 0.01 rad.
+    coarse = jnp.linspace(0, 1, 16)[:, None] * b[None]
+    assert bool(jnp.all(jax.vmap(balls.node_free)(coarse)))
+
+
+def test_shortcut_replaces_long_detours():
+    """A path that turns a joint 2 rad out and back: one chunk of 64 points cannot replace a stretch in which a
+    joint moves more than 0.63 rad, so the detour stays; chunks remove it."""
+    free = lambda q: jnp.all(jnp.abs(q) < 10)  # noqa: E731
+    out = np.linspace(0, 2.0, 51)
+    detour = np.concatenate([out, out[::-1][1:]])
+    path = np.zeros((128, 2), np.float32)
+    path[:101, 0] = np.linspace(0, 1, 101)
+    path[:101, 1] = detour
+    path[101:] = path[100]
+    n = jnp.asarray(101)
+    lengths = {}
+    for chunks in (1, 16):
+        check = lambda a, b, c=chunks: long_segment_free(free, a, b, 64, 0.01, c)  # noqa: E731
+        new, m = shortcut(jnp.asarray(path), n, check, 100, jax.random.key(0))
+        lengths[chunks] = float(path_length(new, m))
+        np.testing.assert_allclose(np.asarray(new[int(m) - 1]), path[100], atol=1e-6)  # the ends stay
+    assert lengths[16] < 1.05 and lengths[1] > 1.8, lengths  # one chunk can only trim the detour to 0.74 rad high

@@ -63,7 +63,10 @@ JOINT_JUMPS = 2  # jumping slots of the 32 per iteration in the extension rows (
 MEMORY_ONLY_CONFIG = ("render_chunk",)
 # Extensions that are off at these values run the code path they were added beside, node for node
 # (tests/test_planning.py): recorded only when on, so adding one leaves earlier runs resumable.
-NEUTRAL_WHEN = {"config": {"frontier_candidates": 0, "joint_jumps": 0}, "params": {"frontier_separation": 0.0}}
+# shortcut_chunks 1 is the shortcut before 2026-12-23: runs made before it resume with
+# ``--set config.shortcut_chunks=1``.
+NEUTRAL_WHEN = {"config": {"frontier_candidates": 0, "joint_jumps": 0, "shortcut_chunks": 1},
+                "params": {"frontier_separation": 0.0}}
 # Fields read only while a PlannerConfig extension is on (they name it): recorded only then.
 USED_ONLY_WITH = {"config": {"jump_points": "joint_jumps"}, "params": {"jump_radius": "joint_jumps"}}
 

@@ -33,6 +33,34 @@ def segment_free(node_free, q0: jax.Array, q1: jax.Array, n_points: int, resolut
     return free & fine_enough
 
 
+def long_segment_free(node_free, q0: jax.Array, q1: jax.Array, chunk_points: int, resolution,
+                      max_chunks: int) -> jax.Array:
+    """Whether the straight segment q0 -> q1 is free, however long, checked no coarser than
+    ``resolution`` (rad, per joint).
+
+    The segment is split into the fewest chunks of ``chunk_points`` evenly spaced configurations
+    that meet the resolution, checked one chunk at a time (a while loop that stops at the first
+    collision, so a blocked segment costs little); one that would need more than ``max_chunks``
+    (static) is reported as not free. With ``max_chunks`` 1 it is ``segment_free``.
+    """
+    span = jnp.max(jnp.abs(q1 - q0))
+    one_chunk = resolution * (chunk_points - 1)  # the longest per-joint move one chunk checks finely enough
+    chunks = jnp.where(span <= one_chunk, 1.0, jnp.ceil(span / one_chunk))
+    fits = (span <= one_chunk) | (chunks <= max_chunks)
+    t = jnp.linspace(0.0, 1.0, chunk_points)
+
+    def chunk_free(c):
+        s = (c + t) / chunks
+        return jnp.all(jax.vmap(node_free)(q0[None, :] + s[:, None] * (q1 - q0)[None, :]))
+
+    def body(state):
+        c, _ = state
+        return c + 1.0, chunk_free(c)
+
+    _, free = jax.lax.while_loop(lambda s: s[1] & (s[0] < chunks), body, (jnp.zeros(()), fits))
+    return free
+
+
 def neighbours(tree: Tree, q: jax.Array, k: int, radius) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The ``k`` nearest nodes to each query [B, d]: (index [B, k], distance [B, k], usable [B, k])."""
     d2 = squared_distances(tree, q)

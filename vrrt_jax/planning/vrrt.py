@@ -46,7 +46,7 @@ from vrrt_jax.planning import frontier as frontier_lib
 from vrrt_jax.planning import optimizers
 from vrrt_jax.planning import progress as progress_lib
 from vrrt_jax.planning import stopping
-from vrrt_jax.planning.rrt_star import choose_parents, neighbours, rewire, segment_free
+from vrrt_jax.planning.rrt_star import choose_parents, long_segment_free, neighbours, rewire, segment_free
 from vrrt_jax.planning.shortcut import path_length, shortcut
 from vrrt_jax.planning.tree import EXPLOIT, EXPLORE, HINT, Tree, init_tree, insert, nearest, path_to
 
@@ -71,7 +71,14 @@ class PlannerConfig:
     edge_points: configurations checked per tree edge (ends included);
       with ``edge_resolution`` this bounds the longest edge accepted.
     rewire_neighbours: K for RRT* parent choice and rewiring; 0 turns it off.
-    shortcut_attempts, shortcut_points: path shortcutting budget.
+    shortcut_attempts, shortcut_points, shortcut_chunks: path shortcutting
+      budget: a shortcut segment is checked in up to ``shortcut_chunks``
+      chunks of ``shortcut_points`` configurations (with ``edge_resolution``
+      this bounds the longest shortcut: 16 x 63 x 0.01 = 10 rad per joint by
+      default). 1 is the rule before 2026-12-23: one chunk, so no shortcut
+      could replace a stretch in which a joint moves more than 0.63 rad,
+      which kept most of a long path's detours (``benchmarks/BENCHMARKS.md``,
+      section 10).
     history_length: iterations recorded in ``PlanResult.history``.
     progress_every: report (iteration, best loss, tree size) to the host every
       this many iterations through ``planning.progress`` (a
@@ -116,6 +123,7 @@ class PlannerConfig:
     rewire_neighbours: int = 8
     shortcut_attempts: int = 100
     shortcut_points: int = 64
+    shortcut_chunks: int = 16
     history_length: int = 2048
     progress_every: int = 0
     exploit_once: bool = True
@@ -133,6 +141,8 @@ class PlannerConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.capacity < self.batch_size + 1:
             raise ValueError(f"capacity ({self.capacity}) must exceed batch_size ({self.batch_size})")
+        if self.shortcut_chunks < 1:
+            raise ValueError(f"shortcut_chunks must be at least 1, got {self.shortcut_chunks}")
         if self.edge_points < 2 or self.shortcut_points < 2:
             raise ValueError("edge_points and shortcut_points must be at least 2")
         if not 0 <= self.joint_jumps <= self.batch_size:
@@ -620,7 +630,8 @@ def extract_path(config: PlannerConfig, params: PlannerParams, tree: Tree, node:
     path, points = shortcut(
         raw_path,
         raw_points,
-        lambda a, b: segment_free(validity.node_free, a, b, config.shortcut_points, params.edge_resolution),
+        lambda a, b: long_segment_free(validity.node_free, a, b, config.shortcut_points, params.edge_resolution,
+                                       config.shortcut_chunks),
         config.shortcut_attempts,
         key,
     )
