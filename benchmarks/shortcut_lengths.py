@@ -24,8 +24,7 @@ import numpy as np
 
 import vrrt_jax  # noqa: F401
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
-from vrrt_jax.collision import make_checker
-from vrrt_jax.demo import default_settings, demo_problem, run_demo
+from vrrt_jax.demo import default_settings, demo_checker, demo_problem, run_demo
 from vrrt_jax.planning.rrt_star import long_segment_free
 from vrrt_jax.planning.shortcut import path_length, shortcut
 from vrrt_jax.planning.validity import scene_validity
@@ -55,7 +54,7 @@ def main(argv=None):
     first, last = (int(x) for x in args.seeds.split("-"))
     robot, settings = get_robot(args.robot), default_settings()
     config = settings.config
-    checker = make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
+    checker = demo_checker(robot)
     work = args.work or tempfile.mkdtemp(prefix="vrrt_shortcut_")
     meta = stamp({"robot": args.robot, "seeds": args.seeds, "attempts": ATTEMPTS, "keys": KEYS,
                   "shortcut_points": config.shortcut_points, "shortcut_chunks": config.shortcut_chunks,

@@ -86,6 +86,12 @@ def demo_problem(robot, seed: int, settings: DemoSettings, checker):
     return scene, q_goal, camera, goal_rgb
 
 
+def demo_checker(robot):
+    """The demo's collision checker: on the CPU the hand-written distances (the same rows and values as
+    MJX's), which run faster there; MJX elsewhere."""
+    return make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
+
+
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
              progress: bool = True, plots: bool = True, settings: DemoSettings | None = None) -> dict:
     """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
@@ -94,8 +100,7 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     """
     robot = get_robot(robot_name)
     settings = default_settings(size) if settings is None else settings
-    # On the CPU the hand-written distances (the same rows and values as MJX's) run faster.
-    checker = make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
+    checker = demo_checker(robot)
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
                       refine_size=settings.refine_size)
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
