@@ -4,8 +4,8 @@
 
 Each robot's demo runs twice as a subprocess (``vrrt --compile-cache DIR demo``)
 on one new cache folder: the first finds it empty (cold: every program is
-traced and compiled), the second finds JAX's compiled programs there (warm:
-traced again, not compiled). The wall time is the subprocess's, interpreter
+traced and compiled), the second finds the planner's programs stored there
+(warm: loaded without tracing, ``vrrt_jax.program_store``). The wall time is the subprocess's, interpreter
 start and imports included; compile and planning seconds come from its
 ``result.json``. Writes ``benchmarks/results/demo_time_<device><tag>.json``
 and ``.md``.

@@ -46,3 +46,19 @@ def test_a_second_command_finds_its_programs_in_the_cache(tmp_path):
     off = subprocess.run([sys.executable, "-m", "vrrt_jax.cli", "--compile-cache", "off", "robots"], env=env,
                          capture_output=True, text=True, timeout=600)
     assert off.returncode == 0
+
+
+def test_planning_commands_store_programs_instead_of_jax_cache(tmp_path):
+    """``vrrt plan`` and ``vrrt demo`` keep the planner's programs in ``programs/`` and leave JAX's cache off
+    (an executable JAX loaded from its cache cannot be stored again); with JAX's cache already on
+    ($JAX_COMPILATION_CACHE_DIR), they use JAX's cache, in the folder given."""
+    code = ("import sys, jax; from vrrt_jax import compile_cache, program_store; "
+            "compile_cache.enable(sys.argv[1], planner_programs=True); "
+            "print(program_store.folder(), jax.config.jax_compilation_cache_dir)")
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "VRRT_COMPILE_CACHE")}
+    cache = str(tmp_path / "c")
+    out = subprocess.run([sys.executable, "-c", code, cache], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.split() == [os.path.join(cache, "programs"), "None"], out.stderr[-2000:]
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "jax")
+    out = subprocess.run([sys.executable, "-c", code, cache], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.split() == ["None", cache], out.stderr[-2000:]

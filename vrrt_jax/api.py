@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vrrt_jax import program_store
 from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.collision import make_checker, path_is_free
 from vrrt_jax.kinematics import make_kinematics
@@ -246,9 +247,10 @@ class Planner:
         return (self.config, self.refine) if name == "refine" else () if name == "path_free" else (self.config,)
 
     def _program(self, name: str, args: tuple, pool=None, jobs=None):
-        """Program ``name`` for ``args``, and its output shapes: from this Planner, else traced here
-        and compiled (on ``pool`` when given, the job appended to ``jobs``; the program is in
-        ``self._programs`` once it is done).
+        """Program ``name`` for ``args``, and its output shapes: from this Planner, else from the
+        program store (``program_store``, when on), else traced here and compiled (on ``pool`` when
+        given, the job appended to ``jobs``; the program is in ``self._programs`` once it is done)
+        and stored.
 
         Returns (program key, the program or None while compiling, output shapes, whether it was new).
         """
@@ -258,10 +260,16 @@ class Planner:
         compiled = self._programs.get(program_key)
         if compiled is not None:
             return program_key, compiled, compiled.out_info, False
+        stored = program_store.key(name, static, args)  # None while the store is off
+        compiled = program_store.load(stored, args)
+        if compiled is not None:
+            self._programs[program_key] = compiled
+            return program_key, compiled, compiled.out_info, True
         lowered = _PROGRAMS[name].lower(*static, *args)
 
         def compile_program():
             self._programs[program_key] = c = lowered.compile()
+            program_store.save(stored, c)
             return c
 
         if pool is None:

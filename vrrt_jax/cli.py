@@ -416,8 +416,9 @@ def cmd_plot(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="vrrt", description="Visual-RRT: plan robot motions toward goal images.")
     p.add_argument("--compile-cache", metavar="DIR",
-                   help="persistent JAX compilation cache folder, or 'off' (default: $VRRT_COMPILE_CACHE, else "
-                        "$JAX_COMPILATION_CACHE_DIR, else ~/.cache/vrrt_jax/jax)")
+                   help="persistent compilation cache folder, or 'off' (default: $VRRT_COMPILE_CACHE, else "
+                        "$JAX_COMPILATION_CACHE_DIR, else ~/.cache/vrrt_jax/jax); plan and demo keep the "
+                        "planner's programs in its 'programs' subfolder")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("robots", help="list the built-in robots")
@@ -552,7 +553,7 @@ def main(argv=None) -> int:
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = build_parser().parse_args(join_negative_vectors([str(a) for a in argv]))
-        compile_cache.enable(compile_cache.resolve(args.compile_cache))
+        compile_cache.enable(compile_cache.resolve(args.compile_cache), planner_programs=args.fn in (cmd_plan, cmd_demo))
         return args.fn(args)
     except (CliError, *USER_ERRORS) as e:
         msg = str(e).splitlines()[0] if str(e) else e.__class__.__name__
