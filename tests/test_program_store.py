@@ -98,13 +98,24 @@ planner = api.Planner(robot, rg, size=SIZE, config=small.config, params=small.pa
                       refine_size=2 * SIZE)
 goal = np.random.default_rng(0).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
 out = planner.plan(goal, seed=3)
+# Programs compiled after the loads (jaxlib 0.7.0 once lost their kernels once a process had loaded an
+# executable: BENCHMARKS.md section 11): the loss and gradient at another size, and small fusions.
+program_store.disable()
+import jax, jax.numpy as jnp
+from visual_fixtures import value_and_grad
+other = api.Planner(robot, rg, size=SIZE + 8, config=small.config, params=small.params, checker=small.checker)
+loss, grad = value_and_grad(other.problem(goal[: SIZE + 8, : SIZE + 8]).objective, jnp.asarray(out.final_q))
+fused = [float(jnp.sum(jax.jit(lambda x, y, i=i: jnp.tanh(x[:, None] + (i + 1) * y[None, :]) ** 2)(
+    jnp.linspace(0, 1, 9 + i), jnp.linspace(-1, 1, 5 + i)))) for i in range(20)]
 print(json.dumps(dict(q=[float(x) for x in out.final_q], loss=out.final_loss, n=out.n_nodes,
-                      path=[[float(x) for x in p] for p in out.path], refined=out.refinement["loss"])))
+                      path=[[float(x) for x in p] for p in out.path], refined=out.refinement["loss"],
+                      later=[float(loss)] + [float(g) for g in grad] + fused)))
 """
 
 
 def test_a_second_process_plans_from_stored_programs(tmp_path):
-    """Stored programs, loaded without tracing, plan exactly as the ones compiled (search and polish)."""
+    """Stored programs, loaded without tracing, plan exactly as the ones compiled (search and polish),
+    and programs compiled after the loads in the same process still run and agree."""
     store = tmp_path / "programs"
     script = tmp_path / "plan.py"
     script.write_text(_PLAN.format(tests=os.path.dirname(__file__), store=str(store)))

@@ -158,7 +158,9 @@ def _leaf(h, x) -> None:
 
 
 def _source() -> str:
-    """Digest of this package's Python source (any edit makes new keys)."""
+    """Digest of this package's Python source (any edit makes new keys), taken when this module is
+    imported (with ``api``, before any program is traced): a file edited later, while the process runs,
+    does not describe the code it runs."""
     global _source_digest
     if _source_digest is None:
         root = os.path.dirname(os.path.abspath(__file__))
@@ -265,3 +267,6 @@ def save(k: str | None, compiled) -> bool:
         return True
     except Exception:  # noqa: BLE001 - a program that cannot be stored is compiled again next time
         return False
+
+
+_source()
