@@ -73,6 +73,17 @@ def test_store_stays_off_beside_jax_persistent_cache(tmp_path):
     assert program_store.enable(str(tmp_path)) is None and program_store.folder() is None
 
 
+def test_prune_removes_the_least_recently_used_first(tmp_path):
+    for i, name in enumerate(("old", "mid", "new")):
+        path = tmp_path / f"{name}.program"
+        path.write_bytes(b"x" * 100)
+        os.utime(path, (1000 + i, 1000 + i))
+    (tmp_path / "other.txt").write_bytes(b"x" * 1000)  # not a program: never counted or removed
+    assert program_store.prune(str(tmp_path), 300) == []
+    assert program_store.prune(str(tmp_path), 150) == ["old.program", "mid.program"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.program", "other.txt"]
+
+
 def test_a_damaged_file_is_a_miss_and_is_removed(monkeypatch, tmp_path):
     monkeypatch.setattr(program_store, "_folder", str(tmp_path))
     (tmp_path / "abc.program").write_bytes(b"not a program")

@@ -22,7 +22,8 @@ Only executables compiled in this process are stored: one that JAX loaded
 from its own persistent cache serializes without its kernels and fails when
 run ("Function ... not found" on XLA:CPU). So ``enable`` refuses while
 JAX's persistent cache is on, and the ``vrrt`` command uses one or the
-other (``compile_cache``).
+other (``compile_cache``). The folder holds at most ``MAX_BYTES`` (2 GiB) of
+programs, the least recently used removed first (``prune``).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import jax
 import numpy as np
 
 FORMAT = 1
+MAX_BYTES = 2 << 30  # the store's size bound: the least recently used programs go first
 _folder: str | None = None
 _lock = threading.Lock()
 _source_digest: str | None = None
@@ -242,7 +244,9 @@ def load(k: str | None, args: tuple):
             raise ValueError(f"format {fmt}")
         # The stored input structure holds objects compared by identity (MJX's numpy wrappers); this
         # call's structure has the same content (it is part of the key).
-        return serialize_executable.deserialize_and_load(payload, jax.tree.structure((args, {})), out_tree)
+        compiled = serialize_executable.deserialize_and_load(payload, jax.tree.structure((args, {})), out_tree)
+        os.utime(path)  # recently used: kept longest (``prune``)
+        return compiled
     except Exception:  # noqa: BLE001 - a stale or damaged file is a miss, not an error
         try:
             os.remove(path)
@@ -264,9 +268,36 @@ def save(k: str | None, compiled) -> bool:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump((FORMAT, payload, out_tree), f, protocol=pickle.HIGHEST_PROTOCOL)
             os.replace(tmp, _path(k))
+            prune(_folder, MAX_BYTES)
         return True
     except Exception:  # noqa: BLE001 - a program that cannot be stored is compiled again next time
         return False
+
+
+def prune(folder: str, max_bytes: int) -> list[str]:
+    """Remove the least recently used programs (by modification time, which ``load`` renews) until
+    ``folder``'s programs take at most ``max_bytes``; returns the names removed. Each package version
+    and edit of the source makes new keys, so without this the store would only grow."""
+    entries = []
+    for name in os.listdir(folder):
+        if name.endswith(".program"):
+            try:
+                st = os.stat(os.path.join(folder, name))
+            except OSError:
+                continue
+            entries.append((st.st_mtime, st.st_size, name))
+    total = sum(size for _, size, _ in entries)
+    removed = []
+    for _, size, name in sorted(entries):
+        if total <= max_bytes:
+            break
+        try:
+            os.remove(os.path.join(folder, name))
+        except OSError:
+            continue
+        total -= size
+        removed.append(name)
+    return removed
 
 
 _source()
