@@ -79,6 +79,7 @@ def main(argv=None):
     settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **param_overrides),
                                    config=dataclasses.replace(settings.config, **config_overrides))
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
+                  "refine": repr(settings.refine) if settings.refine_size else None,
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})
     runs = []

@@ -12,7 +12,7 @@ import pytest
 from planning_fixtures import CSpaceBalls
 from vrrt_jax.camera import project, scale_camera
 from vrrt_jax.planning.objectives import ConfigurationGoal
-from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal
+from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal, sweep_joints
 from vrrt_jax.planning.tree import init_tree
 from vrrt_jax.render.objective import downsample
 from vrrt_jax.robots import get_robot
@@ -52,7 +52,7 @@ def free_space(centers=((10.0, 10.0, 10.0, 10.0),), radii=(0.1,)):
 def test_refine_equals_optax_adam_and_keeps_the_best_iterate():
     goal = jnp.asarray([0.3, -0.2, 0.1, 0.05], jnp.float32)
     q0 = goal + jnp.asarray([0.05, -0.04, 0.03, 0.02], jnp.float32)
-    config = RefineConfig(steps=30, learning_rate=1e-3)
+    config = RefineConfig(steps=30, learning_rate=1e-3, sweep_points=0)
     ref = jax.jit(refine_goal, static_argnums=0)(config, ConfigurationGoal(goal), free_space(), q0)
     # The oracle: optax's Adam, step by step (nothing reaches a limit here).
     opt, objective = optax.adam(1e-3), ConfigurationGoal(goal)
@@ -73,16 +73,18 @@ def test_refine_equals_optax_adam_and_keeps_the_best_iterate():
 def test_refine_stays_within_limits():
     goal = jnp.asarray([1.5, 0.0, 0.0, 0.0], jnp.float32)  # outside the upper limit of 1 on joint 0
     q0 = jnp.asarray([0.97, 0.0, 0.0, 0.0], jnp.float32)
-    ref = refine_goal(RefineConfig(steps=40, learning_rate=5e-3), ConfigurationGoal(goal), free_space(), q0)
+    ref = refine_goal(RefineConfig(steps=40, learning_rate=5e-3, sweep_points=0), ConfigurationGoal(goal), free_space(),
+                      q0)
     assert bool(ref.accepted)
     assert float(ref.q[0]) == pytest.approx(1.0)
     assert np.all(np.asarray(ref.q) <= 1.0) and np.all(np.asarray(ref.q) >= -1.0)
 
 
-def test_refine_rejects_a_colliding_segment_and_a_rising_loss():
+@pytest.mark.parametrize("sweep_points", [0, 9])  # 9 points over [-1, 1]: the sweep lands on the goal, past the ball
+def test_refine_rejects_a_colliding_segment_and_a_rising_loss(sweep_points):
     goal = jnp.zeros(D, jnp.float32)
     q0 = jnp.asarray([0.1, 0.0, 0.0, 0.0], jnp.float32)
-    config = RefineConfig(steps=60, learning_rate=3e-3)
+    config = RefineConfig(steps=60, learning_rate=3e-3, sweep_points=sweep_points)
     # A ball between q0 and the goal: the polished pose lies past it.
     blocked = free_space(centers=((0.05, 0.0, 0.0, 0.0),), radii=(0.01,))
     ref = refine_goal(config, ConfigurationGoal(goal), blocked, q0)
@@ -111,7 +113,7 @@ def test_polish_best_rescores_the_search_best_nodes_on_the_fine_goal(candidates,
     fine_goal = np.asarray([0.3, -0.2, 0.1, 0.05], np.float32)
     tree = _ranked_tree(fine_goal)
     objective = ConfigurationGoal(jnp.asarray(fine_goal))
-    config = RefineConfig(steps=20, learning_rate=1e-3, candidates=candidates)
+    config = RefineConfig(steps=20, learning_rate=1e-3, candidates=candidates, sweep_points=0)
     node, search_best_loss, ref = jax.jit(polish_best, static_argnums=0)(config, objective, free_space(), tree)
     assert int(node) == expected  # (2, 2): node 2 is nearer the fine goal than node 1
     assert float(search_best_loss) == pytest.approx(float(objective.value(tree.q[1])))
@@ -158,8 +160,82 @@ def test_planner_follows_the_rescored_node_with_a_new_path():
     assert out.path_length == pytest.approx(steps, rel=1e-4, abs=1e-6)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RollGoal:
+    """A joint error that repeats in joint 3, as a wrist roll's image does: minima at ``goal[3] + k pi/2``,
+    the lowest at ``goal[3]``; the other joints quadratic; ``floor`` added (an image loss never reaches 0)."""
+
+    goal: jax.Array
+    floor: float = 0.0
+
+    def value(self, q):
+        e = q - self.goal
+        return (jnp.sum(jnp.square(e[:3])) + 0.5 * (1.0 - jnp.cos(4.0 * e[3])) + 0.05 * jnp.square(e[3])
+                + self.floor)
+
+    def value_and_grad(self, q):
+        return jax.value_and_grad(self.value)(q)
+
+
+_ROLL_GOAL = jnp.asarray([0.2, -0.1, 0.3, -0.6], jnp.float32)
+_ROLL_START = jnp.asarray([0.25, -0.12, 0.28, -0.6 + jnp.pi / 2], jnp.float32)  # another minimum in joint 3
+
+
+def test_sweep_joints_is_a_coordinate_sweep_over_each_joints_range():
+    lower, upper = -jnp.ones(D), jnp.ones(D)
+    objective = RollGoal(_ROLL_GOAL)
+    q, loss, loss0 = jax.jit(sweep_joints, static_argnums=(4, 5))(objective, lower, upper, _ROLL_START, 9, 2)
+    # The oracle: the same sweep in NumPy, joint by joint from the last, two passes.
+    ref, best = np.asarray(_ROLL_START), float(objective.value(_ROLL_START))
+    for j in [3, 2, 1, 0] * 2:
+        for v in np.linspace(-1.0, 1.0, 9):
+            c = ref.copy()
+            c[j] = v
+            value = float(objective.value(jnp.asarray(c, jnp.float32)))
+            if value < best:
+                ref, best = c, value
+    np.testing.assert_allclose(q, ref, atol=1e-6)
+    assert float(loss) == pytest.approx(best, rel=1e-5)
+    assert float(loss0) == pytest.approx(float(objective.value(_ROLL_START)))
+    assert float(loss) < float(loss0)
+
+
+def test_the_sweep_leaves_a_minimum_that_adam_cannot():
+    objective, config = RollGoal(_ROLL_GOAL), RefineConfig(steps=100, learning_rate=5e-3, sweep_points=0)
+    plain = refine_goal(config, objective, free_space(), _ROLL_START)
+    assert abs(float(plain.q[3] - _ROLL_GOAL[3])) > 1.0  # Adam stays in the start's basin
+    swept = jax.jit(refine_goal, static_argnums=0)(dataclasses.replace(config, sweep_points=17), objective,
+                                                   free_space(), _ROLL_START)
+    assert bool(swept.accepted)
+    np.testing.assert_allclose(swept.q, _ROLL_GOAL, atol=0.02)
+    assert float(swept.loss_before) == pytest.approx(float(objective.value(_ROLL_START)))
+    assert float(swept.loss) < float(plain.loss)
+    # A ball on the straight segment to the swept pose's polish: it loses to the plain polish.
+    blocked = free_space(centers=(0.5 * (_ROLL_START + _ROLL_GOAL),), radii=(0.05,))
+    fallback = refine_goal(dataclasses.replace(config, sweep_points=17), objective, blocked, _ROLL_START)
+    np.testing.assert_allclose(fallback.q, refine_goal(config, objective, blocked, _ROLL_START).q, atol=1e-6)
+    assert abs(float(fallback.q[3] - _ROLL_GOAL[3])) > 1.0
+
+
+@pytest.mark.parametrize("floor, swept_wins", [(1.0, True), (10.0, False)])
+def test_the_swept_pose_must_beat_the_plain_polish_by_the_margin(floor, swept_wins):
+    """The other minimum is 0.12 lower: 11 % of a loss of 1.1 wins, 1.2 % of 10.1 does not (margin 5 %)."""
+    objective = RollGoal(_ROLL_GOAL, floor)
+    config = RefineConfig(steps=100, learning_rate=5e-3, sweep_points=17, sweep_margin=0.05)
+    out = refine_goal(config, objective, free_space(), _ROLL_START)
+    plain = refine_goal(dataclasses.replace(config, sweep_points=0), objective, free_space(), _ROLL_START)
+    assert bool(out.accepted)
+    if swept_wins:
+        np.testing.assert_allclose(out.q, _ROLL_GOAL, atol=0.02)
+    else:
+        np.testing.assert_allclose(out.q, plain.q, atol=1e-6)
+
+
 def test_refine_config_rejects_nonsense():
-    for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0), dict(candidates=0)):
+    for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0), dict(candidates=0),
+                dict(sweep_points=1), dict(sweep_points=-2), dict(sweep_passes=0), dict(sweep_margin=1.0),
+                dict(sweep_margin=-0.1)):
         with pytest.raises(ValueError):
             RefineConfig(**bad)
 

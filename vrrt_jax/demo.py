@@ -15,13 +15,15 @@ import dataclasses
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from vrrt_jax.api import Planner
 from vrrt_jax.bench.dataset import mujoco_path_collides, sample_goal_candidates
 from vrrt_jax.collision import make_checker
 from vrrt_jax.outputs import write_plan_outputs
-from vrrt_jax.planning.validity import start_free_test
+from vrrt_jax.planning.refine import RefineConfig
+from vrrt_jax.planning.validity import node_is_free, scene_validity, start_free_test
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.robots import get_robot
@@ -34,13 +36,14 @@ class DemoSettings:
 
     size: the tree search's image size. refine_size: the goal image's size,
     on which the best node is polished (``Planner(refine_size=...)``); None:
-    the goal is rendered at ``size`` and not polished.
+    the goal is rendered at ``size`` and not polished; refine: the polish's settings.
     """
 
     size: int
     config: PlannerConfig
     params: PlannerParams
     refine_size: int | None = None
+    refine: RefineConfig = RefineConfig()
     goal_distance: tuple[float, float] = (0.9, 1.1)
 
     @property
@@ -65,11 +68,18 @@ def default_settings(size: int | None = None) -> DemoSettings:
     )
 
 
-def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tries: int = 200) -> np.ndarray:
-    """A goal at ``distance`` rad from the start, straight-line reachable (C MuJoCo, meshes)."""
+def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tries: int = 200,
+                checker=None) -> np.ndarray:
+    """A goal at ``distance`` rad from the start, straight-line reachable (C MuJoCo, meshes) and, with
+    ``checker``, free in it too: its fitted primitives are conservative (8-15 % false alarms), and a
+    goal they call colliding cannot end a plan (as the benchmark's datasets, which keep only goals
+    the planner's checker can reach)."""
     lo, hi = distance
+    validity = None if checker is None else scene_validity(checker, scene, robot)
     for _ in range(tries):
         for q in sample_goal_candidates(robot, rng, 0.5 * (lo + hi), 0.5 * (hi - lo), 8):
+            if validity is not None and not bool(node_is_free(validity, jnp.asarray(q, jnp.float32))):
+                continue
             if not mujoco_path_collides(robot, scene, np.stack([robot.q_start, q]), resolution=0.01):
                 return q
     raise RuntimeError(f"no straight-line reachable goal found for {robot.name} in {tries} rounds")
@@ -79,7 +89,7 @@ def demo_problem(robot, seed: int, settings: DemoSettings, checker):
     """Seed ``seed``'s problem: (scene, goal configuration, camera, MuJoCo goal image at ``settings.goal_size``)."""
     rng = np.random.default_rng(seed)
     scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
-    q_goal = sample_goal(robot, scene, rng, settings.goal_distance)
+    q_goal = sample_goal(robot, scene, rng, settings.goal_distance, checker=checker)
     camera = robot.camera(settings.goal_size)
     with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
         goal_rgb = r.render(q_goal, camera, depth=False).rgb
@@ -102,7 +112,7 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     settings = default_settings(size) if settings is None else settings
     checker = demo_checker(robot)
     planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
-                      refine_size=settings.refine_size)
+                      refine_size=settings.refine_size, refine=settings.refine)
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
     # while this one builds the scene, the goal and its image.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:

@@ -11,7 +11,11 @@ pixels at 96² (the demos where it happened: ``benchmarks/BENCHMARKS.md``, secti
 lowest-loss nodes on the full-size goal, then ``refine_goal`` starts at
 the one that scores best there, runs Adam on the loss against the goal
 image at full size (limits enforced by projection) and keeps the
-lowest-loss iterate. It is
+lowest-loss iterate. Adam cannot turn a joint out of a pose that only looks
+alike (a wrist rolled by a large angle: the demos' most common failure), so
+a coordinate sweep (``sweep_joints``) first tries ``sweep_points`` values
+across each joint's range, and Adam runs from the swept pose as well; that
+one wins only by a clear margin. The result is
 accepted only if it lowers the full-size loss and the straight segment from
 the best node to it is collision-free, so the path stays valid: the refined
 configuration becomes the path's last point.
@@ -34,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from vrrt_jax.planning import descent
-from vrrt_jax.planning.rrt_star import segment_free
+from vrrt_jax.planning.rrt_star import long_segment_free, segment_free
 from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.tree import Tree
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams, PlanResult, extract_path
@@ -46,25 +50,42 @@ class RefineConfig:
     edge_resolution: largest per-joint gap between collision checks on the
     segment from the best node to the refined pose (rad); candidates: the
     lowest-loss tree nodes re-scored on the full-size goal (static; 1: the
-    search's best node only).
+    search's best node only); sweep_points: values per joint of the
+    coordinate sweep (``sweep_joints``; static; 0: no sweep); sweep_passes:
+    its passes over the joints (static); sweep_margin: how much lower (a
+    fraction) the polished swept pose's loss must be than the plain
+    polish's to replace it.
 
     300 steps at 2e-3: fewer left demo polishes still descending short of the
     goal, and a larger rate did worse (``benchmarks/BENCHMARKS.md``, section 12).
+    The sweep of 32 values per joint with a 1 % margin: chosen on the demo's
+    tuning seeds 20-39 (section 7, "The coordinate sweep").
     """
 
     steps: int = 300
     learning_rate: float = 2e-3
     edge_resolution: float = 0.01
     candidates: int = 32
+    sweep_points: int = 32
+    sweep_passes: int = 1
+    sweep_margin: float = 0.01
 
     def __post_init__(self):
         if self.steps < 1 or self.candidates < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
             raise ValueError(f"RefineConfig needs steps >= 1, candidates >= 1 and positive rates, got {self}")
+        if self.sweep_points < 0 or self.sweep_passes < 1 or self.sweep_points == 1 or not 0 <= self.sweep_margin < 1:
+            raise ValueError(f"RefineConfig needs sweep_points 0 (off) or >= 2, sweep_passes >= 1 and "
+                             f"0 <= sweep_margin < 1, got {self}")
 
     @property
     def n_edge_points(self) -> int:
         """Checks on the segment: Adam moves each joint at most about ``learning_rate`` per step."""
         return int(math.ceil(1.5 * self.steps * self.learning_rate / self.edge_resolution)) + 2
+
+    @property
+    def max_edge_chunks(self) -> int:
+        """Chunks of ``n_edge_points`` that check a swept segment: any joint may cross 10 rad."""
+        return int(math.ceil(10.0 / (self.edge_resolution * (self.n_edge_points - 1))))
 
 
 class Polish(NamedTuple):
@@ -97,17 +118,71 @@ class Refinement(NamedTuple):
     moved: jax.Array
 
 
+def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int,
+                 passes: int = 1) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Coordinate sweep: each joint in turn, the last first, moves to the lowest-loss of ``points``
+    values spread evenly over [lower, upper] (rad), the other joints held, if that lowers the loss.
+
+    A gradient cannot turn a joint whose image changes little and repeats (a wrist roll, a symmetric
+    tool) out of a pose that only looks alike; ``points`` renders per joint can. Returns (q [d], its
+    loss [], the loss at ``q0`` []); ``points`` and ``passes`` static; ``passes * d * points`` losses.
+    """
+    d = q0.shape[0]
+    grid = jnp.linspace(0.0, 1.0, points)
+
+    def one_joint(carry, j):
+        q, loss = carry
+        candidates = jnp.broadcast_to(q, (points, d)).at[:, j].set(lower[j] + grid * (upper[j] - lower[j]))
+        losses = jax.vmap(objective.value)(candidates)
+        losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
+        i = jnp.argmin(losses)
+        better = losses[i] < loss
+        return (jnp.where(better, candidates[i], q), jnp.where(better, losses[i], loss)), None
+
+    loss0 = objective.value(q0)
+    joints = jnp.tile(jnp.arange(d - 1, -1, -1), passes)
+    (q, loss), _ = jax.lax.scan(one_joint, (q0, jnp.where(jnp.isfinite(loss0), loss0, jnp.inf)), joints)
+    return q, loss, loss0
+
+
 def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Polish:
     """Polish ``q0`` [d] on ``objective`` (a ``VisualGoal``) inside ``validity``'s limits.
 
-    Pure and jit-able with ``config`` static.
+    Adam from ``q0``; with ``config.sweep_points``, also Adam from the coordinate sweep's pose
+    (``sweep_joints``), which wins only if its loss ends ``config.sweep_margin`` below the plain
+    polish's and the segment to it is free: a pose across a joint's range that looks only
+    about as alike (a symmetric gripper half a turn round) leaves the one the search found. The result
+    is accepted if it lowers the loss and the segment from ``q0`` to it is free. Pure and jit-able
+    with ``config`` static.
     """
-    run = descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), q0,
-                          validity.lower, validity.upper, config.steps)
-    loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
+    def descend(start):
+        return descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), start,
+                               validity.lower, validity.upper, config.steps)
+
+    if config.sweep_points:
+        def free(a, b):
+            return long_segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution,
+                                     config.max_edge_chunks)
+
+        swept, _, _ = sweep_joints(objective, validity.lower, validity.upper, q0, config.sweep_points,
+                                   config.sweep_passes)
+        plain = descend(q0)
+        # The sweep found a lower loss: polish there too. Only the segment to the polished pose must be
+        # free: a coarse sweep value may touch an obstacle that Adam's pose clears.
+        tried = jnp.any(swept != q0)
+        other = jax.lax.cond(tried, lambda: descend(swept), lambda: plain)
+        wins = tried & (other.best_loss < (1.0 - config.sweep_margin) * plain.best_loss) & free(q0, other.best_q)
+        best_q = jnp.where(wins, other.best_q, plain.best_q)
+        best_loss = jnp.where(wins, other.best_loss, plain.best_loss)
+        loss0 = plain.loss0
+    else:
+        def free(a, b):
+            return segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution)
+
+        run = descend(q0)
+        loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
-    free = segment_free(validity.node_free, q0, best_q, config.n_edge_points, config.edge_resolution)
-    accepted = finite & (best_loss < loss0) & free
+    accepted = finite & (best_loss < loss0) & free(q0, best_q)
     q_out = jnp.where(accepted, best_q, q0)
     return Polish(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
                   moved=jnp.max(jnp.abs(q_out - q0)))
