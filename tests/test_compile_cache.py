@@ -36,6 +36,8 @@ def test_unusable_folder_leaves_the_cache_off(tmp_path):
 def test_a_second_command_finds_its_programs_in_the_cache(tmp_path):
     cache = tmp_path / "cache"
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "VRRT_COMPILE_CACHE")}
+    # The render's programs compile in under the 1 s below which the cache keeps nothing on a fast CPU.
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     cmd = [sys.executable, "-m", "vrrt_jax.cli", "--compile-cache", str(cache), "render", "--robot", "ur5e",
            "--renderer", "gaussians", "--size", "32", "--quiet"]
     subprocess.run(cmd + ["--out", str(tmp_path / "a.png")], check=True, env=env, capture_output=True, timeout=600)

@@ -68,7 +68,9 @@ def enable(path: str | None, *, planner_programs: bool = False) -> str | None:
     if planner_programs and program_store.enable(os.path.join(path, "programs")) is not None:
         return path
     jax.config.update("jax_compilation_cache_dir", path)
-    # Cache every program that took a second or more to compile (JAX's default), of any size.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Cache every program that took a second or more to compile (JAX's default), of any size, unless
+    # $JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS says otherwise (JAX's own variable for it).
+    if not os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"):
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
