@@ -25,26 +25,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import vrrt_jax  # noqa: F401
+from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.planning.refine import RefineConfig
 
 
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = (int(x) for x in text.split("-"))
-        return list(range(a, b + 1))
-    return [int(x) for x in text.split(",")]
-
-
-def settings_refine() -> RefineConfig:
-    from vrrt_jax.demo import default_settings
-
-    return default_settings().refine
-
-
-def variants(sweeps: str, passes: int, margins: str | None = None) -> list[tuple[str, RefineConfig]]:
-    """The polish variants: one per ``sweeps`` value (0: no sweep) and, for a sweep, per ``margins`` value."""
-    base = settings_refine()
+def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None = None) -> list[tuple[str, RefineConfig]]:
+    """The polish variants of ``base``: one per ``sweeps`` value (0: no sweep) and, for a sweep, per
+    ``margins`` value."""
     out = []
     for text in sweeps.split(","):
         points = int(text)
@@ -112,8 +100,7 @@ def write(rows: list[dict], meta: dict, path: str) -> None:
 
 
 def main(argv=None):
-    from vrrt_jax.api import Planner
-    from vrrt_jax.demo import default_settings, demo_checker
+    from vrrt_jax.demo import default_settings, demo_planner
     from vrrt_jax.robots import get_robot
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -128,15 +115,14 @@ def main(argv=None):
     settings = default_settings()
     if settings.refine_size is None:
         p.error("the demo polishes only on a CPU (refine_size); run this on one")
-    cases = variants(args.sweeps, args.passes, args.margins)
+    cases = variants(settings.refine, args.sweeps, args.passes, args.margins)
     meta = stamp(dict(robots=args.robots, seeds=args.seeds, size=settings.size, refine_size=settings.refine_size,
                       variants={n: dataclasses.asdict(c) for n, c in cases}))
     path = os.path.join(args.out, f"refine_sweep_{device_name()}{args.tag}")
     rows = []
     for robot_name in args.robots.split(","):
         robot = get_robot(robot_name)
-        planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params,
-                          checker=demo_checker(robot), refine_size=settings.refine_size)
+        planner = demo_planner(robot, settings)
         for seed in parse_seeds(args.seeds):
             rows += run_seed(robot, seed, planner, settings, cases)
             write(rows, meta, path)

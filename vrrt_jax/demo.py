@@ -102,6 +102,12 @@ def demo_checker(robot):
     return make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
 
 
+def demo_planner(robot, settings: DemoSettings) -> Planner:
+    """The demo's ``Planner`` for ``robot`` with ``settings`` (its checker: ``demo_checker``)."""
+    return Planner(robot, size=settings.size, config=settings.config, params=settings.params,
+                   checker=demo_checker(robot), refine_size=settings.refine_size, refine=settings.refine)
+
+
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
              progress: bool = True, plots: bool = True, settings: DemoSettings | None = None) -> dict:
     """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
@@ -110,9 +116,8 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     """
     robot = get_robot(robot_name)
     settings = default_settings(size) if settings is None else settings
-    checker = demo_checker(robot)
-    planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params, checker=checker,
-                      refine_size=settings.refine_size, refine=settings.refine)
+    planner = demo_planner(robot, settings)
+    checker = planner.checker
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
     # while this one builds the scene, the goal and its image.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:

@@ -265,9 +265,13 @@ def save(k: str | None, compiled) -> bool:
         payload, _, out_tree = serialize_executable.serialize(compiled)
         with _lock:
             fd, tmp = tempfile.mkstemp(dir=_folder, suffix=".tmp")
-            with os.fdopen(fd, "wb") as f:
-                pickle.dump((FORMAT, payload, out_tree), f, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, _path(k))
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    pickle.dump((FORMAT, payload, out_tree), f, protocol=pickle.HIGHEST_PROTOCOL)
+                os.replace(tmp, _path(k))
+            finally:
+                if os.path.exists(tmp):  # a write that failed leaves no partial file behind
+                    os.remove(tmp)
             prune(_folder, MAX_BYTES)
         return True
     except Exception:  # noqa: BLE001 - a program that cannot be stored is compiled again next time

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from vrrt_jax.planning import descent
-from vrrt_jax.planning.rrt_star import long_segment_free, segment_free
+from vrrt_jax.planning.rrt_star import long_segment_free
 from vrrt_jax.planning.shortcut import path_length
 from vrrt_jax.planning.tree import Tree
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams, PlanResult, extract_path
@@ -159,28 +159,22 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Pol
         return descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), start,
                                validity.lower, validity.upper, config.steps)
 
-    if config.sweep_points:
-        def free(a, b):
-            return long_segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution,
-                                     config.max_edge_chunks)
+    def free(a, b):  # one chunk (``segment_free``) unless a sweep may cross a joint's range
+        return long_segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution,
+                                 config.max_edge_chunks if config.sweep_points else 1)
 
+    plain = descend(q0)
+    loss0, best_q, best_loss = plain.loss0, plain.best_q, plain.best_loss
+    if config.sweep_points:
         swept, _, _ = sweep_joints(objective, validity.lower, validity.upper, q0, config.sweep_points,
                                    config.sweep_passes)
-        plain = descend(q0)
         # The sweep found a lower loss: polish there too. Only the segment to the polished pose must be
         # free: a coarse sweep value may touch an obstacle that Adam's pose clears.
         tried = jnp.any(swept != q0)
         other = jax.lax.cond(tried, lambda: descend(swept), lambda: plain)
-        wins = tried & (other.best_loss < (1.0 - config.sweep_margin) * plain.best_loss) & free(q0, other.best_q)
-        best_q = jnp.where(wins, other.best_q, plain.best_q)
-        best_loss = jnp.where(wins, other.best_loss, plain.best_loss)
-        loss0 = plain.loss0
-    else:
-        def free(a, b):
-            return segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution)
-
-        run = descend(q0)
-        loss0, best_q, best_loss = run.loss0, run.best_q, run.best_loss
+        wins = tried & (other.best_loss < (1.0 - config.sweep_margin) * best_loss) & free(q0, other.best_q)
+        best_q = jnp.where(wins, other.best_q, best_q)
+        best_loss = jnp.where(wins, other.best_loss, best_loss)
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
     accepted = finite & (best_loss < loss0) & free(q0, best_q)
     q_out = jnp.where(accepted, best_q, q0)
