@@ -67,8 +67,11 @@ def main(argv=None):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                    help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005), or "
                         "a PlannerConfig field as config.NAME=VALUE; repeatable")
+    p.add_argument("--restarts", type=int, help="fresh trees after one that stalls early (default: the demo's)")
     args = p.parse_args(argv)
     settings = default_settings(args.size)
+    if args.restarts is not None:
+        settings = dataclasses.replace(settings, restarts=args.restarts)
     overrides = parse_overrides(args.set)
     config_overrides = {k.removeprefix("config."): v for k, v in overrides.items() if k.startswith("config.")}
     param_overrides = {k: v for k, v in overrides.items() if not k.startswith("config.")}
@@ -79,7 +82,7 @@ def main(argv=None):
     settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **param_overrides),
                                    config=dataclasses.replace(settings.config, **config_overrides))
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
-                  "refine": repr(settings.refine) if settings.refine_size else None,
+                  "refine": repr(settings.refine) if settings.refine_size else None, "restarts": settings.restarts,
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})
     runs = []
@@ -98,7 +101,7 @@ def main(argv=None):
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],
                              compile_seconds=r["compile_seconds"], refinement=r["refinement"],
-                             goal_loss=goal_loss, final_loss=final_loss,
+                             goal_loss=goal_loss, final_loss=final_loss, attempts=r.get("attempts"),
                              best_loss_history=[float(x) for x in history],
                              joint_errors=np.abs(np.asarray(r["final_q"]) - np.asarray(r["true_goal"])).tolist()))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
@@ -121,6 +124,18 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
             "'Model prefers its answer': the image loss at the final pose is below the loss at the true goal.\n\n"
           + markdown_table(["robot", "success", "median error (rad)", "model prefers its answer",
                             "median wall time (s)", "worst (s)", "stop reasons"], rows))
+    restarted = [r for r in runs if r.get("attempts")]
+    if restarted:
+        rows = []
+        for name in dict.fromkeys(r["robot"] for r in restarted):
+            rs = [r for r in restarted if r["robot"] == name]
+            rows.append([name, f"{sum(bool(r['attempts'][0]['success']) for r in rs)} / {len(rs)}",
+                         f"{sum(r['success'] for r in rs)} / {len(rs)}",
+                         f"{sum(len(r['attempts']) > 1 for r in rs)}",
+                         f"{sum(r['attempts'][0]['success'] and not r['success'] for r in rs)}"])
+        md += ("\nRestarts (`Planner.plan(restarts=...)`): the same runs scored on their first tree alone "
+               "(the plan without restarts, paired), and how often a second tree grew.\n\n" + markdown_table(
+                   ["robot", "first tree alone", "with restarts", "runs that restarted", "successes lost"], rows))
     per_joint = [[name, " ".join(f"{e:.3f}" for e in np.median([r["joint_errors"] for r in runs if r["robot"] == name], axis=0))]
                  for name in dict.fromkeys(r["robot"] for r in runs if "joint_errors" in r)]
     if per_joint:
@@ -136,15 +151,22 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
                 f"another node (loss {ref['loss_before']:.4e} vs {ref['search_best_loss']:.4e})")
             return which + ("" if ref["accepted"] else ", not accepted")
 
+        def trees(r):
+            if not r.get("attempts"):
+                return "1"
+            return "; ".join(f"{a['iterations']} it, {a['mean_joint_error']:.3f}" + (" (chosen)" if a["chosen"] else "")
+                             for a in r["attempts"])
+
         md += ("\nEach run: wall time = compilation + planning (the search and the polish) + the rest (scene, goal, "
                "MuJoCo renders, outputs); since commit 835c92b the compilation runs on a thread while the scene, "
                "the goal and its image are made, so the parts may add up to more than the wall time. 'Polished': "
                "the tree node the 192² re-scoring chose, with the full-size losses of it and of the search's best "
                "node.\n\n" + markdown_table(
-                   ["robot", "seed", "success", "error (rad)", "wall (s)", "compile (s)", "planning (s)", "polished"],
+                   ["robot", "seed", "success", "error (rad)", "wall (s)", "compile (s)", "planning (s)", "polished",
+                    "trees (iterations, error rad)"],
                    [[r["robot"], r["seed"], "yes" if r["success"] else "no", f"{r['mean_joint_error']:.3f}",
-                     f"{r['wall_seconds']:.0f}", f"{r['compile_seconds']:.0f}", f"{r['plan_seconds']:.0f}", polished(r)]
-                    for r in timed]))
+                     f"{r['wall_seconds']:.0f}", f"{r['compile_seconds']:.0f}", f"{r['plan_seconds']:.0f}", polished(r),
+                     trees(r)] for r in timed]))
     write_results(os.path.join(out_dir, f"demo_rate_{device_name()}{tag}"), {**meta, "runs": runs}, md)
 
 

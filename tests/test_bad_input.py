@@ -669,6 +669,7 @@ def test_cli_plan_errors(capsys, tmp_path, files):
         args = [*base, *goal]
         args[args.index(flag) + 1] = 0
         cli_error(capsys, tmp_path, args, rf"{flag}|batch_size|capacity|iterations")
+    cli_error(capsys, tmp_path, [*base, *goal, "--restarts", -1], r"restarts: expected an integer >= 0, got -1")
     # An output folder that cannot be made fails before any planning.
     cli_error(capsys, tmp_path, ["plan", "--robot", "ur5e", *goal, "--out", files["a_file"], "--quiet"],
               r"--out: .*a_file.* is a file, not a folder")

@@ -51,6 +51,18 @@ def _check_seed(seed) -> None:
         raise PlanningError(f"seed: expected an integer >= 0, got {seed!r}")
 
 
+def _check_restarts(restarts) -> int:
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 0:
+        raise PlanningError(f"restarts: expected an integer >= 0, got {restarts!r}")
+    return int(restarts)
+
+
+def _attempt_key(seed: int, attempt: int) -> jax.Array:
+    """The search key of tree ``attempt`` (0: the plan's own, ``key(seed)``) of a plan with restarts."""
+    key = jax.random.key(seed)
+    return key if attempt == 0 else jax.random.fold_in(jax.random.fold_in(key, 0x7265), attempt)
+
+
 def _final_path_free(checker, path, boxes, n_valid) -> jax.Array:
     """The host-side check of a finished path [C, d] (first ``n_valid`` points): every edge at 1 cm resolution."""
     return path_is_free(checker, path, boxes, 0.01, 0.0, n_valid)
@@ -92,6 +104,10 @@ class PlanOutput:
       compilation included when ``node`` differs); its pose is then the
       path's last point and ``final_q``.
     result: the full ``PlanResult`` (tree and history, on the host).
+    attempts: with restarts, one entry per tree grown (``Planner.plan``): its
+      iterations, stop reason, loss (at the goal's size when polishing),
+      final pose, and error and success when ``true_goal`` is given; the
+      output is the entry marked ``chosen``. ``seconds`` counts them all.
     """
 
     path: np.ndarray
@@ -109,10 +125,11 @@ class PlanOutput:
     success: bool | None = None
     refinement: dict | None = None
     result: Any = None
+    attempts: list | None = None
 
     def summary(self) -> dict:
         keys = ("final_loss", "path_length", "iterations", "n_nodes", "stop_reason", "seconds", "compile_seconds",
-                "path_collision_free", "mean_joint_error", "success", "refinement")
+                "path_collision_free", "mean_joint_error", "success", "refinement", "attempts")
         out = {k: getattr(self, k) for k in keys}
         out["final_q"] = [float(x) for x in self.final_q]
         out["path"] = [[float(x) for x in row] for row in self.path]
@@ -139,6 +156,8 @@ class Planner:
         each report is a device-to-host sync). The search then runs in
         chunks of this many iterations (``advance_search``), the same
         program as without progress, and Ctrl-C stops it between two chunks.
+      restarts: how many fresh trees ``plan`` may grow after one that the stop
+        rule ended early (see ``plan``); 0, the default, is the paper's single tree.
 
     The programs (search start, search chunk, path, path check, polish) are
     compiled on first use (``compile``, or the first ``plan``).
@@ -148,8 +167,9 @@ class Planner:
                  config: PlannerConfig = PlannerConfig(), params: PlannerParams = PlannerParams(),
                  raster: RasterConfig | None = None, n_slots: int = 10, checker=None,
                  refine_size: int | None = None, refine: RefineConfig = RefineConfig(),
-                 progress_every: int | None = None):
+                 progress_every: int | None = None, restarts: int = 0):
         self.robot = robot
+        self.restarts = _check_restarts(restarts)
         self.gaussians = load_shipped(robot) if gaussians is None else gaussians
         fitted_for = getattr(self.gaussians, "robot_name", None)
         if fitted_for and fitted_for != robot.name:
@@ -203,19 +223,20 @@ class Planner:
 
     # ------------------------------------------------------------- plan
     def run(self, problem: Problem, *, seed: int = 0, params: PlannerParams | None = None,
-            progress: bool = False, fine=None) -> tuple[PlanResult, float, float]:
+            progress: bool = False, fine=None, attempt: int = 0) -> tuple[PlanResult, float, float]:
         """Plan a prepared problem: (device result, seconds, compile seconds).
 
         progress: show a live bar (stderr) over the iterations, with the best
         loss, the tree size and an ETA (see ``vrrt_jax.planning.progress``).
         fine: the full-size ``VisualGoal`` that ``refine_result`` will polish
           on; its programs are then compiled together with the plan's.
+        attempt: which tree of a plan with restarts (its key; 0 is the plan's own).
         """
         _check_seed(seed)
         if fine is not None and self.refine_factor is None:
             raise PlanningError("fine: this Planner polishes nothing (no refine_size)")
         params = (self.params if params is None else params).as_arrays()
-        key = jax.random.key(seed)
+        key = _attempt_key(seed, attempt)
         limit = int(np.max(np.asarray(params.max_iterations)))
         bar = PlanBar(limit) if progress else contextlib.nullcontext()
         with bar:
@@ -313,22 +334,48 @@ class Planner:
 
     def plan(self, goal_rgb, *, q_start=None, scene: Scene | None = None, seed: int = 0, background=(1.0, 1.0, 1.0),
              mask=None, hint=None, true_goal=None, params: PlannerParams | None = None,
-             progress: bool = False) -> PlanOutput:
+             progress: bool = False, restarts: int | None = None) -> PlanOutput:
         """Plan from ``q_start`` (default: the robot's start) to the pose in ``goal_rgb``.
 
         goal_rgb: [H, W, 3] (one camera) or [V, H, W, 3] (several), in [0, 1].
         true_goal: the goal configuration if known, to report success.
         progress: a live progress bar on stderr (see ``run``).
+        restarts: default the Planner's. When the stop rule ends a tree while at
+          least ``2 * patience`` of ``max_iterations`` are left, a fresh tree
+          (another key) searches with what is left, up to ``restarts`` times;
+          the answer of lowest loss (at the goal's size when polishing) wins.
+          A tree that stalls early sits in a basin that more iterations do not
+          leave (BENCHMARKS.md, section 7); the budget is never exceeded.
         """
         _check_seed(seed)
+        restarts = self.restarts if restarts is None else _check_restarts(restarts)
+        params = self.params if params is None else params
         problem, fine = self._goal_problem(goal_rgb, q_start, scene, background, mask, hint)
-        result, seconds, compile_s = self.run(problem, seed=seed, params=params, progress=progress, fine=fine)
-        refinement = None
-        if fine is not None:
-            refinement, result, compile_r = self.refine_result(result, fine, problem, seed=seed, params=params)
-            compile_s += compile_r
-            seconds += refinement["seconds"]
-        return self.output(result, problem, seconds, compile_s, true_goal, refinement)
+        left, min_left = int(np.max(np.asarray(params.max_iterations))), 2 * int(np.max(np.asarray(params.patience)))
+        outputs, seconds, compile_s = [], 0.0, 0.0
+        for attempt in range(restarts + 1):
+            tree_params = params if attempt == 0 else dataclasses.replace(params, max_iterations=left)
+            result, s, c = self.run(problem, seed=seed, params=tree_params, progress=progress, fine=fine,
+                                    attempt=attempt)
+            refinement = None
+            if fine is not None:
+                refinement, result, c_r = self.refine_result(result, fine, problem, seed=seed, params=tree_params,
+                                                             attempt=attempt)
+                c, s = c + c_r, s + refinement["seconds"]
+            seconds, compile_s = seconds + s, compile_s + c
+            outputs.append(self.output(result, problem, s, c, true_goal, refinement))
+            left -= outputs[-1].iterations
+            if outputs[-1].stop_reason != "converged" or left < min_left:
+                break
+        if restarts == 0:
+            return outputs[0]
+        loss = [o.refinement["loss"] if o.refinement is not None else o.final_loss for o in outputs]
+        chosen = int(np.argmin(loss))
+        attempts = [dict(attempt=i, iterations=o.iterations, stop_reason=o.stop_reason, loss=loss[i],
+                         final_q=[float(x) for x in o.final_q], seconds=o.seconds,
+                         mean_joint_error=o.mean_joint_error, success=o.success, chosen=i == chosen)
+                    for i, o in enumerate(outputs)]
+        return dataclasses.replace(outputs[chosen], seconds=seconds, compile_seconds=compile_s, attempts=attempts)
 
     def _goal_problem(self, goal_rgb, q_start, scene, background, mask, hint) -> tuple[Problem, Any]:
         """The search's ``Problem`` and, with ``refine_size``, the full-size ``VisualGoal`` (else None)."""
@@ -360,13 +407,13 @@ class Planner:
         return self._compile(params.as_arrays(), problem, jax.random.key(0), fine)[1]
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
-                      params: PlannerParams | None = None) -> tuple[dict, PlanResult, float]:
+                      params: PlannerParams | None = None, attempt: int = 0) -> tuple[dict, PlanResult, float]:
         """Polish ``result`` on the full-size goal ``fine`` (a ``VisualGoal``): ``refine.refine_plan``.
 
         Returns the refinement's report, the refined result and compile seconds.
         """
         params = (self.params if params is None else params).as_arrays()
-        key = jax.random.fold_in(jax.random.key(seed), 2)
+        key = jax.random.fold_in(_attempt_key(seed, attempt), 2)
         t0 = time.perf_counter()
         _, refine, _, new = self._program("refine", (params, result, fine, problem.validity, key))
         compile_s = time.perf_counter() - t0 if new else 0.0  # (``plan`` compiles it with the plan's programs)

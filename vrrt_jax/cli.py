@@ -368,7 +368,8 @@ def cmd_plan(args) -> int:
     weight = occlusion_weights(robot, scene, cameras, mask, views)
     one = len(cameras) == 1
     planner = Planner(robot, load_gaussians(robot, args.model), cameras=[scale_camera(c, 1 / k) for c in cameras],
-                      config=config, params=params, refine_size=max(h, w) if k > 1 else None)
+                      config=config, params=params, refine_size=max(h, w) if k > 1 else None,
+                      restarts=args.restarts)
     out = planner.plan(target[0] if one else target, q_start=start, scene=scene, seed=args.seed,
                        background=background[0] if (one and background.ndim == 4) else background,
                        mask=None if weight is None else (weight[0] if one else weight), progress=not args.quiet)
@@ -476,6 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--batch", type=int, default=32, help="expansions per iteration")
         s.add_argument("--capacity", type=int, default=4096, help="maximum tree nodes")
         s.add_argument("--iterations", type=int, default=1000, help="iteration limit")
+        s.add_argument("--restarts", type=int, default=0, help="fresh trees after one that the stop rule ends "
+                       "with iterations to spare (the answer of lowest loss wins; default 0: one tree)")
         s.add_argument("--plots", action="store_true", help="also write tree and progression plots")
         s.add_argument("--quiet", action="store_true")
         s.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -36,7 +36,8 @@ class DemoSettings:
 
     size: the tree search's image size. refine_size: the goal image's size,
     on which the best node is polished (``Planner(refine_size=...)``); None:
-    the goal is rendered at ``size`` and not polished; refine: the polish's settings.
+    the goal is rendered at ``size`` and not polished; refine: the polish's settings;
+    restarts: fresh trees after one that stalls early (``Planner.plan``).
     """
 
     size: int
@@ -44,6 +45,7 @@ class DemoSettings:
     params: PlannerParams
     refine_size: int | None = None
     refine: RefineConfig = RefineConfig()
+    restarts: int = 0
     goal_distance: tuple[float, float] = (0.9, 1.1)
 
     @property
@@ -105,7 +107,8 @@ def demo_checker(robot):
 def demo_planner(robot, settings: DemoSettings) -> Planner:
     """The demo's ``Planner`` for ``robot`` with ``settings`` (its checker: ``demo_checker``)."""
     return Planner(robot, size=settings.size, config=settings.config, params=settings.params,
-                   checker=demo_checker(robot), refine_size=settings.refine_size, refine=settings.refine)
+                   checker=demo_checker(robot), refine_size=settings.refine_size, refine=settings.refine,
+                   restarts=settings.restarts)
 
 
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
