@@ -101,7 +101,7 @@ def main(argv=None):
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],
                              compile_seconds=r["compile_seconds"], refinement=r["refinement"],
-                             goal_loss=goal_loss, final_loss=final_loss, attempts=r.get("attempts"),
+                             goal_loss=goal_loss, final_loss=final_loss, final_q=r["final_q"], attempts=r.get("attempts"),
                              best_loss_history=[float(x) for x in history],
                              joint_errors=np.abs(np.asarray(r["final_q"]) - np.asarray(r["true_goal"])).tolist()))
             print(f"{name} seed {seed}: success {r['success']}, error {r['mean_joint_error']:.3f} rad, "
