@@ -109,10 +109,14 @@ def main(argv=None):
             write(args.out, meta, runs, settings.size, args.tag)
 
 
+def by_robot(runs: list[dict]) -> list[tuple[str, list[dict]]]:
+    """(robot, its runs) in the order the robots first appear."""
+    return [(name, [r for r in runs if r["robot"] == name]) for name in dict.fromkeys(r["robot"] for r in runs)]
+
+
 def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") -> None:
     rows = []
-    for name in dict.fromkeys(r["robot"] for r in runs):
-        rs = [r for r in runs if r["robot"] == name]
+    for name, rs in by_robot(runs):
         rows.append([name, f"{sum(r['success'] for r in rs)} / {len(rs)}",
                      f"{np.median([r['mean_joint_error'] for r in rs]):.3f}",
                      f"{sum(r['final_loss'] < r['goal_loss'] for r in rs)} / {len(rs)}",
@@ -127,8 +131,7 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
     restarted = [r for r in runs if r.get("attempts")]
     if restarted:
         rows = []
-        for name in dict.fromkeys(r["robot"] for r in restarted):
-            rs = [r for r in restarted if r["robot"] == name]
+        for name, rs in by_robot(restarted):
             rows.append([name, f"{sum(bool(r['attempts'][0]['success']) for r in rs)} / {len(rs)}",
                          f"{sum(r['success'] for r in rs)} / {len(rs)}",
                          f"{sum(len(r['attempts']) > 1 for r in rs)}",
