@@ -12,7 +12,7 @@ import pytest
 from planning_fixtures import CSpaceBalls
 from vrrt_jax.camera import project, scale_camera
 from vrrt_jax.planning.objectives import ConfigurationGoal
-from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal, sweep_joints
+from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal, sweep_joints, sweep_values
 from vrrt_jax.planning.tree import init_tree
 from vrrt_jax.render.objective import downsample
 from vrrt_jax.robots import get_robot
@@ -199,6 +199,38 @@ def test_sweep_joints_is_a_coordinate_sweep_over_each_joints_range():
     assert float(loss) == pytest.approx(best, rel=1e-5)
     assert float(loss0) == pytest.approx(float(objective.value(_ROLL_START)))
     assert float(loss) < float(loss0)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TurnGoal:
+    """A joint 3 seen through a whole turn: the same loss at ``goal[3] + 2 pi k``; joints 0-2 quadratic."""
+
+    goal: jax.Array
+
+    def value(self, q):
+        e = q - self.goal
+        return jnp.sum(jnp.square(e[:3])) + (1.0 - jnp.cos(e[3]))
+
+
+def test_a_joint_of_more_than_a_turn_is_swept_over_one_turn_around_its_pose():
+    """A UR5e-like joint 3 with limits of +-2 pi: its sweep is one turn centred on the pose, so of the two
+    equal minima it keeps the near one; the joints of less than a turn are swept over their range."""
+    lower = jnp.asarray([-1.0, -1.0, -1.0, -2 * jnp.pi])
+    upper = jnp.asarray([1.0, 1.0, 1.0, 2 * jnp.pi])
+    goal = jnp.asarray([0.2, -0.1, 0.3, -2.0])
+    start = jnp.asarray([0.25, -0.12, 0.28, -2.0 + 2 * jnp.pi - 0.4])  # near the minimum a turn up
+    values = np.asarray(sweep_values(lower, upper, start, 8))
+    np.testing.assert_allclose(values[:3], np.tile(np.linspace(-1.0, 1.0, 8), (3, 1)), atol=1e-6)
+    # One turn around the pose, 2 pi / 8 apart, wrapped by a turn into the limits where outside.
+    around = float(start[3]) + (np.arange(8) / 8 - 0.5) * 2 * np.pi
+    around = np.where(around > 2 * np.pi, around - 2 * np.pi, around)
+    np.testing.assert_allclose(values[3], around, atol=1e-5)
+    assert np.all(values[3] >= -2 * np.pi) and np.all(values[3] <= 2 * np.pi)
+    q, loss, loss0 = sweep_joints(TurnGoal(goal), lower, upper, start, 8)
+    assert float(loss) < float(loss0)
+    assert abs(float(q[3] - start[3])) <= np.pi  # not a whole turn away, where the loss is the same
+    assert abs(float(q[3] - (goal[3] + 2 * jnp.pi))) < 0.5
 
 
 def test_the_sweep_leaves_a_minimum_that_adam_cannot():

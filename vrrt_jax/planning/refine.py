@@ -118,21 +118,39 @@ class Refinement(NamedTuple):
     moved: jax.Array
 
 
+def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int) -> jax.Array:
+    """[d, points] the values ``sweep_joints`` tries for each joint (rad).
+
+    A joint whose range spans at most one turn: ``points`` values spread evenly over [lower, upper].
+    A joint of a wider range (the UR5e's, ±2π): one turn of ``points`` values centred on ``q0``,
+    2π/points apart, each brought into the limits by a whole turn if it lies outside. Poses a whole
+    turn apart look the same, so a sweep over the full range would choose between two equal images
+    by rounding and could move the joint a full turn from where the search left it.
+    """
+    grid = jnp.linspace(0.0, 1.0, points)
+    spread = lower[:, None] + grid[None, :] * (upper - lower)[:, None]
+    turn = 2.0 * jnp.pi
+    around = q0[:, None] + (jnp.arange(points) / points - 0.5)[None, :] * turn
+    around = jnp.where(around > upper[:, None], around - turn, jnp.where(around < lower[:, None], around + turn, around))
+    return jnp.where(((upper - lower) > turn + 1e-3)[:, None], around, spread)
+
+
 def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int,
                  passes: int = 1) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Coordinate sweep: each joint in turn, the last first, moves to the lowest-loss of ``points``
-    values spread evenly over [lower, upper] (rad), the other joints held, if that lowers the loss.
+    values across its range (``sweep_values``), the other joints held, if that lowers the loss.
 
     A gradient cannot turn a joint whose image changes little and repeats (a wrist roll, a symmetric
     tool) out of a pose that only looks alike; ``points`` renders per joint can. Returns (q [d], its
     loss [], the loss at ``q0`` []); ``points`` and ``passes`` static; ``passes * d * points`` losses.
     """
     d = q0.shape[0]
-    grid = jnp.linspace(0.0, 1.0, points)
 
     def one_joint(carry, j):
         q, loss = carry
-        candidates = jnp.broadcast_to(q, (points, d)).at[:, j].set(lower[j] + grid * (upper[j] - lower[j]))
+        # The values are centred on the pose as it is when the joint's turn comes (a wide-range joint).
+        values = sweep_values(lower, upper, q, points)[j]
+        candidates = jnp.broadcast_to(q, (points, d)).at[:, j].set(values)
         losses = jax.vmap(objective.value)(candidates)
         losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
         i = jnp.argmin(losses)
