@@ -52,14 +52,17 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "diagnostics"))
     args = p.parse_args(argv)
     settings = default_settings()
-    rows = []
+    rows, robots = [], {}
     for path in args.results:
         for run in json.load(open(path))["runs"]:
             joint = half_turned(run)
             if joint is None:
                 continue
-            robot = get_robot(run["robot"])
-            _, q_goal, camera, _ = demo_problem(robot, run["seed"], settings, demo_checker(robot))
+            if run["robot"] not in robots:  # (robot, its checker, Gaussians, kinematics), made once
+                robot = get_robot(run["robot"])
+                robots[run["robot"]] = (robot, demo_checker(robot), load_shipped(robot), make_kinematics(robot))
+            robot, checker, gaussians, kinematics = robots[run["robot"]]
+            _, q_goal, camera, _ = demo_problem(robot, run["seed"], settings, checker)
             q_end = final_pose(run)
             if q_end is None:
                 raise SystemExit(f"{path}: run {run['robot']} {run['seed']} has no final pose (rerun demo_rate.py)")
@@ -67,7 +70,7 @@ def main(argv=None):
                 image_goal = np.asarray(r.render(q_goal, camera, depth=False).rgb, np.float64)
                 image_end = np.asarray(r.render(q_end, camera, depth=False).rgb, np.float64)
             # The goal without its obstacles: the model's loss at the goal is then its own error alone.
-            objective = visual_goal(load_shipped(robot), make_kinematics(robot), camera, image_goal.astype(np.float32))
+            objective = visual_goal(gaussians, kinematics, camera, image_goal.astype(np.float32))
             loss_goal, loss_end = (float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_end))
             rows.append(dict(robot=robot.name, seed=run["seed"], joint=joint,
                              off=float(abs(q_end[joint] - q_goal[joint])),

@@ -119,7 +119,8 @@ class Refinement(NamedTuple):
 
 
 def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int) -> jax.Array:
-    """[d, points] the values ``sweep_joints`` tries for each joint (rad).
+    """[..., points] the values ``sweep_joints`` tries for joints of limits ``lower``, ``upper`` and
+    value ``q0`` (rad; arrays of one shape [...], a joint each).
 
     A joint whose range spans at most one turn: ``points`` values spread evenly over [lower, upper].
     A joint of a wider range (the UR5e's, ±2π): one turn of ``points`` values centred on ``q0``,
@@ -127,12 +128,12 @@ def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int)
     turn apart look the same, so a sweep over the full range would choose between two equal images
     by rounding and could move the joint a full turn from where the search left it.
     """
-    grid = jnp.linspace(0.0, 1.0, points)
-    spread = lower[:, None] + grid[None, :] * (upper - lower)[:, None]
+    lower, upper, q0 = (jnp.asarray(x)[..., None] for x in (lower, upper, q0))
+    spread = lower + jnp.linspace(0.0, 1.0, points) * (upper - lower)
     turn = 2.0 * jnp.pi
-    around = q0[:, None] + (jnp.arange(points) / points - 0.5)[None, :] * turn
-    around = jnp.where(around > upper[:, None], around - turn, jnp.where(around < lower[:, None], around + turn, around))
-    return jnp.where(((upper - lower) > turn + 1e-3)[:, None], around, spread)
+    around = q0 + (jnp.arange(points) / points - 0.5) * turn
+    around = jnp.where(around > upper, around - turn, jnp.where(around < lower, around + turn, around))
+    return jnp.where(upper - lower > turn + 1e-3, around, spread)
 
 
 def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int,
@@ -149,7 +150,7 @@ def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, p
     def one_joint(carry, j):
         q, loss = carry
         # The values are centred on the pose as it is when the joint's turn comes (a wide-range joint).
-        values = sweep_values(lower, upper, q, points)[j]
+        values = sweep_values(lower[j], upper[j], q[j], points)
         candidates = jnp.broadcast_to(q, (points, d)).at[:, j].set(values)
         losses = jax.vmap(objective.value)(candidates)
         losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
