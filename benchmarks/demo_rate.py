@@ -31,6 +31,7 @@ from vrrt_jax.bench.methods import parse_overrides
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import default_settings, run_demo
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
+from vrrt_jax.render import checkpoint
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -41,8 +42,9 @@ def parse_seeds(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
-def loss_at(robot, q_goal, q_final, size: int) -> tuple[float, float]:
-    """Image loss (shipped model vs MuJoCo's goal image) at the true goal and at the final pose."""
+def loss_at(robot, q_goal, q_final, size: int, gaussians=None) -> tuple[float, float]:
+    """Image loss (``gaussians``, default the shipped model, vs MuJoCo's goal image) at the true goal and at
+    the final pose."""
     from vrrt_jax.kinematics import make_kinematics
     from vrrt_jax.models import load_shipped
     from vrrt_jax.render.mujoco import MujocoRenderer
@@ -51,8 +53,23 @@ def loss_at(robot, q_goal, q_final, size: int) -> tuple[float, float]:
     cam = robot.camera(size)
     with MujocoRenderer(robot, width=size, height=size) as r:
         goal = r.render(np.asarray(q_goal), cam, depth=False).rgb
-    objective = visual_goal(load_shipped(robot), make_kinematics(robot), cam, goal)
+    gaussians = load_shipped(robot) if gaussians is None else gaussians
+    objective = visual_goal(gaussians, make_kinematics(robot), cam, goal)
     return tuple(float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_final))
+
+
+def model_record(robot, template: str | None) -> dict:
+    """Which Gaussians a robot's runs use: the checkpoint's path, its SHA-256 and its held-out PSNR."""
+    import hashlib
+
+    from vrrt_jax.models import shipped_path
+
+    path = shipped_path(robot.name) if template is None else template.format(robot=robot.name)
+    with open(path, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    _, meta = checkpoint.load(path, robot)
+    return {"path": os.path.relpath(path) if template else "shipped", "sha256": digest,
+            "heldout_psnr_db": (meta.get("heldout") or {}).get("psnr")}
 
 
 def main(argv=None):
@@ -68,6 +85,8 @@ def main(argv=None):
                    help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005), or "
                         "a PlannerConfig field as config.NAME=VALUE; repeatable")
     p.add_argument("--restarts", type=int, help="fresh trees after one that stalls early (default: the demo's)")
+    p.add_argument("--model", help="Gaussian checkpoint to plan with instead of the shipped one; '{robot}' in the "
+                                   "path is replaced by each robot's name")
     args = p.parse_args(argv)
     settings = default_settings(args.size)
     if args.restarts is not None:
@@ -84,19 +103,21 @@ def main(argv=None):
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
                   "refine": repr(settings.refine) if settings.refine_size else None, "restarts": settings.restarts,
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
-                  "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR")})
+                  "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
+                  "models": {name: model_record(get_robot(name), args.model) for name in args.robots.split(",")}})
     runs = []
     for name in args.robots.split(","):
         robot = get_robot(name)
+        gaussians = None if args.model is None else checkpoint.load(args.model.format(robot=name), robot)[0]
         for seed in parse_seeds(args.seeds):
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as out:
                 r = run_demo(name, seed=seed, out_dir=os.path.join(out, "demo"), progress=False, plots=False,
-                             settings=settings)
+                             settings=settings, gaussians=gaussians)
                 with np.load(os.path.join(out, "demo", "plan.npz")) as z:
                     history = z["history_best_loss"][: int(r["iterations"])]
             wall = time.perf_counter() - t0
-            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size)
+            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size, gaussians)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],

@@ -24,6 +24,7 @@ from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, st
 from vrrt_jax.demo import default_settings, demo_checker, demo_problem
 from vrrt_jax.kinematics import make_kinematics
 from vrrt_jax.models import load_shipped
+from vrrt_jax.render import checkpoint
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.objective import visual_goal
 from vrrt_jax.robots import get_robot
@@ -50,6 +51,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("results", nargs="+", help="demo_rate.py JSON files")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "diagnostics"))
+    p.add_argument("--model", help="Gaussian checkpoint to score with instead of the shipped one; '{robot}' in the "
+                                   "path is replaced by the robot's name")
+    p.add_argument("--tag", default="", help="suffix of the results file name")
     args = p.parse_args(argv)
     settings = default_settings()
     rows, robots = [], {}
@@ -60,7 +64,9 @@ def main(argv=None):
                 continue
             if run["robot"] not in robots:  # (robot, its checker, Gaussians, kinematics), made once
                 robot = get_robot(run["robot"])
-                robots[run["robot"]] = (robot, demo_checker(robot), load_shipped(robot), make_kinematics(robot))
+                gaussians = (load_shipped(robot) if args.model is None
+                             else checkpoint.load(args.model.format(robot=robot.name), robot)[0])
+                robots[run["robot"]] = (robot, demo_checker(robot), gaussians, make_kinematics(robot))
             robot, checker, gaussians, kinematics = robots[run["robot"]]
             _, q_goal, camera, _ = demo_problem(robot, run["seed"], settings, checker)
             q_end = final_pose(run)
@@ -77,18 +83,18 @@ def main(argv=None):
                              images_mse=float(np.mean((image_goal - image_end) ** 2)),
                              loss_at_goal=loss_goal, loss_at_end=loss_end))
             print(rows[-1], flush=True)
-    meta = stamp({"results": args.results, "size": settings.goal_size})
+    meta = stamp({"results": args.results, "size": settings.goal_size, "model": args.model or "shipped"})
     md = ("# Half-turned joints: what MuJoCo's images and the model see\n\n" + markdown_stamp(meta)
           + "\nFailed demo runs ending with one joint more than 2.5 rad off (the rest within 0.2 rad). "
             "'Images differ': mean squared difference of MuJoCo's renders of the goal and of the final "
-            "pose (no obstacles). 'Model loss': the shipped Gaussians against MuJoCo's image of the goal without "
+            "pose (no obstacles). 'Model loss': the Gaussians (" + (args.model or "the shipped ones") + ") against MuJoCo's image of the goal without "
             "obstacles (at the goal: the model's own error).\n\n"
           + markdown_table(["robot", "seed", "joint", "off (rad)", "images differ (MSE)", "model loss at the goal",
                             "at the final pose", "model prefers"],
                            [[r["robot"], r["seed"], r["joint"] + 1, f"{r['off']:.2f}", f"{r['images_mse']:.2e}",
                              f"{r['loss_at_goal']:.3e}", f"{r['loss_at_end']:.3e}",
                              "the final pose" if r["loss_at_end"] < r["loss_at_goal"] else "the goal"] for r in rows]))
-    write_results(os.path.join(args.out, f"half_turns_{device_name()}"), {**meta, "rows": rows}, md)
+    write_results(os.path.join(args.out, f"half_turns_{device_name()}{args.tag}"), {**meta, "rows": rows}, md)
 
 
 if __name__ == "__main__":

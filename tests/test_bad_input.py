@@ -799,6 +799,12 @@ def test_cli_demo_scene_plot_errors(capsys, tmp_path, files):
         cli_error(capsys, tmp_path, ["demo", "--size", size, "--out", tmp_path / "d", "--quiet"],
                   r"--size must be in \[8, 4096\]")
     cli_error(capsys, tmp_path, ["demo", "--out", files["a_file"], "--quiet"], r"--out: .* is a file, not a folder")
+    cli_error(capsys, tmp_path, ["demo", "--robot", "ur5e", "--model", files["panda.npz"], "--out", tmp_path / "d",
+                                 "--quiet"], r"checkpoint is for robot 'panda', not 'ur5e'")
+    cli_error(capsys, tmp_path, ["demo", "--model", files["corrupt.npz"], "--out", tmp_path / "d", "--quiet"],
+              r"not a .* checkpoint or corrupt")
+    cli_error(capsys, tmp_path, ["demo", "--model", tmp_path / "missing.npz", "--out", tmp_path / "d", "--quiet"],
+              r"missing\.npz")
     cli_error(capsys, tmp_path, ["scene", "--robot", "panda", "--boxes", -1, "--out", tmp_path / "s.json"],
               r"n_boxes: expected an integer >= 0")
     cli_error(capsys, tmp_path, ["scene", "--robot", "panda", "--out", os.path.join(files["a_file"], "s.json")],

@@ -1,5 +1,6 @@
 """The ``vrrt`` command: outputs and one-line errors with exit status 2."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -137,3 +138,30 @@ def test_plan_goal_views_masks_and_backgrounds(tmp_path):
     np.testing.assert_allclose(target[m], goals[m])
     np.testing.assert_allclose(target[~m], np.broadcast_to([0.0, 0.5, 1.0], target[~m].shape))
     assert [v["mask"] for v in info] == [paths["mask", "a"], paths["mask", "b"]]
+
+
+def test_demo_plans_with_the_model_it_is_given(tmp_path, monkeypatch):
+    """``vrrt demo --model FILE`` hands that checkpoint's Gaussians to the demo's planner (the demo
+    itself is the benchmark ``demo_rate.py --model``; here its planner is only built)."""
+    from vrrt_jax import demo
+    from vrrt_jax.models import load_shipped
+    from vrrt_jax.render import checkpoint
+    from vrrt_jax.robots import get_robot
+
+    robot = get_robot("panda")
+    shipped = load_shipped(robot)
+    moved = dataclasses.replace(shipped, means=shipped.means + 0.01)
+    path = checkpoint.save(str(tmp_path / "moved.npz"), moved, {}, robot=robot)
+    seen = {}
+
+    def planner_only(robot_name, *, gaussians=None, settings=None, size=None, **kw):
+        planner = demo.demo_planner(get_robot(robot_name), settings or demo.default_settings(size), gaussians)
+        seen["means"] = np.asarray(planner.gaussians.means)
+        return {"out": kw["out_dir"]}
+
+    monkeypatch.setattr(demo, "run_demo", planner_only)
+    monkeypatch.setattr("vrrt_jax.cli.report", lambda args, summary: None)
+    assert main(["demo", "--model", path, "--out", str(tmp_path / "d"), "--quiet"]) == 0
+    np.testing.assert_allclose(seen["means"], np.asarray(shipped.means) + 0.01, atol=1e-6)
+    assert main(["demo", "--out", str(tmp_path / "e"), "--quiet"]) == 0
+    np.testing.assert_array_equal(seen["means"], np.asarray(shipped.means))

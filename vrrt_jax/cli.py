@@ -393,11 +393,13 @@ def report(args, summary):
 
 
 def cmd_demo(args) -> int:
-    get_robot(args.robot)
+    robot = get_robot(args.robot)
     if args.size is not None and not 8 <= args.size <= 4096:
         raise CliError(f"--size must be in [8, 4096], got {args.size}")
     check_out_dir(args.out, plan=True)
-    summary = demo.run_demo(args.robot, seed=args.seed, out_dir=args.out, size=args.size, progress=not args.quiet)
+    gaussians = None if args.model is None else load_gaussians(robot, args.model)
+    summary = demo.run_demo(args.robot, seed=args.seed, out_dir=args.out, size=args.size, progress=not args.quiet,
+                            gaussians=gaussians)
     report(args, summary)
     return 0
 
@@ -509,6 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--robot", default="panda", help=f"one of {', '.join(ROBOT_NAMES)}")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=None, help="image size (default: 96 on CPU, 480 on GPU)")
+    s.add_argument("--model", help="Gaussian checkpoint (.npz) to plan with; default: the shipped one")
     s.add_argument("--out", default="vrrt_demo", help="output folder")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--json", action="store_true")

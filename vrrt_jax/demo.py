@@ -104,22 +104,25 @@ def demo_checker(robot):
     return make_checker(robot, n_slots=10, backend="jax" if jax.default_backend() == "cpu" else "mjx")
 
 
-def demo_planner(robot, settings: DemoSettings) -> Planner:
-    """The demo's ``Planner`` for ``robot`` with ``settings`` (its checker: ``demo_checker``)."""
-    return Planner(robot, size=settings.size, config=settings.config, params=settings.params,
+def demo_planner(robot, settings: DemoSettings, gaussians=None) -> Planner:
+    """The demo's ``Planner`` for ``robot`` with ``settings`` (its checker: ``demo_checker``) and
+    ``gaussians`` (default: the shipped model)."""
+    return Planner(robot, gaussians, size=settings.size, config=settings.config, params=settings.params,
                    checker=demo_checker(robot), refine_size=settings.refine_size, refine=settings.refine,
                    restarts=settings.restarts)
 
 
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
-             progress: bool = True, plots: bool = True, settings: DemoSettings | None = None) -> dict:
+             progress: bool = True, plots: bool = True, settings: DemoSettings | None = None,
+             gaussians=None) -> dict:
     """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
 
-    settings: default ``default_settings(size)``.
+    settings: default ``default_settings(size)``. gaussians: the planner's model (``RobotGaussians``;
+    default: the shipped one).
     """
     robot = get_robot(robot_name)
     settings = default_settings(size) if settings is None else settings
-    planner = demo_planner(robot, settings)
+    planner = demo_planner(robot, settings, gaussians)
     checker = planner.checker
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
     # while this one builds the scene, the goal and its image.

@@ -1,8 +1,8 @@
 """Shipped robot Gaussians: ``<robot>.npz`` beside this file.
 
-Fitted by ``benchmarks/fit_shipped.py`` with the project's own fitter on a
-GPU; each checkpoint records the robot, its asset source, the fit settings
-and its held-out PSNR (``vrrt_jax.render.checkpoint.read_meta``).
+Fitted by ``benchmarks/fit_shipped.py`` with the project's own fitter; each
+checkpoint records the robot, its asset source, the fit settings, where it
+was fitted and its held-out PSNR (``vrrt_jax.render.checkpoint.read_meta``).
 """
 
 from __future__ import annotations
