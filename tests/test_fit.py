@@ -24,7 +24,7 @@ from vrrt_jax.render import fit_setup
 from vrrt_jax.render import gaussians as G
 from vrrt_jax.render import mesh_init as MI
 from vrrt_jax.render.mujoco import MujocoRenderer
-from vrrt_jax.render.rasterize import RasterConfig
+from vrrt_jax.render.rasterize import RasterConfig, rasterize
 from vrrt_jax.robots import get_robot
 
 SIZE = 48
@@ -323,3 +323,31 @@ def test_adam_on_image_loss_approaches_a_mujoco_goal(fitted):
     improved = sum(b < a for a, b in errors)
     assert improved >= 2
     assert np.mean([b for _, b in errors]) < np.mean([a for a, _ in errors])
+
+
+def test_training_raster_keeps_every_hit_of_zoomed_views():
+    """The Fetch's zoomed training views (focal x1-5, 96^2) lose hits under the old fixed settings
+    (16-px tiles, 512 per tile, 8 per Gaussian) and none under ``fit_raster``; a config keeps the
+    rasterizer unresolved, so a replaced image size sizes it again."""
+    from vrrt_jax.kinematics import forward_kinematics, forward_kinematics_numpy
+    from vrrt_jax.models import load_shipped
+
+    robot = get_robot("fetch")
+    rg, kin = load_shipped(robot), make_kinematics(robot)
+    rng = np.random.default_rng(3)
+    drawn = np.unique([m.body for m in MI.visual_meshes(robot)])
+    old = RasterConfig(max_gaussians_per_tile=512, active_tile_fraction=1.0)
+    new = fit_setup.fit_raster(96)
+    overflow = {name: jax.jit(lambda q, cam, raster=raster: rasterize(
+        G.pose(rg, forward_kinematics(kin, q), cam, raster), cam, jnp.ones(3), raster).overflow)
+        for name, raster in (("old", old), ("new", new))}
+    dropped = {"old": 0, "new": 0}
+    for q in robot.random_q(rng, 4):
+        aim = forward_kinematics_numpy(robot, q).pos[drawn]
+        for cam in fit_setup.sphere_cameras(robot, 4, rng, 96, zoom=(1.0, 5.0), aim_points=aim):
+            for name in dropped:
+                dropped[name] += int(overflow[name](jnp.asarray(q, jnp.float32), cam))
+    assert dropped["old"] > 0 and dropped["new"] == 0, dropped
+    config = dataclasses.replace(F.FitConfig(), image_size=192)
+    assert config.raster is None and config.train_raster == fit_setup.fit_raster(192)
+    assert config.to_json()["raster"]["tile_size"] == 8 and F.FitConfig(image_size=96).train_raster.tile_size == 4

@@ -21,6 +21,7 @@ shipping criterion is 480^2).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -46,6 +47,7 @@ from vrrt_jax.render.fit_setup import (
     FitConfig,
     FitData,
     LearningRates,
+    fit_raster,
     make_dataset,
     sphere_cameras,
     stack_cameras,
@@ -165,7 +167,8 @@ class TrainState(NamedTuple):
 
 
 def _view_loss(rg, kin, q, cam, rgb_u8, mask, bg, config: FitConfig):
-    out = rasterize(G.pose(rg, forward_kinematics(kin, q), cam, config.raster), cam, bg, config.raster)
+    raster = config.train_raster
+    out = rasterize(G.pose(rg, forward_kinematics(kin, q), cam, raster), cam, bg, raster)
     target = jnp.where(mask[..., None], rgb_u8.astype(jnp.float32) / 255.0, bg)
     l1 = jnp.mean(jnp.abs(out.rgb - target))
     loss = (1.0 - config.ssim_weight) * l1
@@ -394,7 +397,7 @@ def evaluate(
     seed: int = 0,
     qs: np.ndarray | None = None,
     kin: Kinematics | None = None,
-    raster: RasterConfig = RasterConfig(max_gaussians_per_tile=2048, active_tile_fraction=1.0),
+    raster: RasterConfig | None = None,
     batch_size: int = 4,
     progress: bool = False,
 ) -> dict:
@@ -409,7 +412,8 @@ def evaluate(
       size: images are ``size`` squared.
       seed: seed of the held-out streams (disjoint from any fit's streams).
       qs: explicit [n, d] configurations instead of random ones.
-      raster: rasterizer settings (a larger per-tile budget than training).
+      raster: rasterizer settings; None: ``fit_raster(size)`` with twice its per-tile budget, so no
+        hit is dropped (``overflow`` says if one was).
 
     Returns:
       dict(psnr=mean PSNR over all images (dB), per_view=[n_poses, n_cameras]
@@ -417,6 +421,8 @@ def evaluate(
       size=size).
     """
     kin = make_kinematics(robot) if kin is None else kin
+    if raster is None:
+        raster = dataclasses.replace(fit_raster(size), max_gaussians_per_tile=2048)
     qs = heldout_poses(robot, n_poses, seed) if qs is None else np.asarray(qs, dtype=float)
     if cameras is None:
         cams = [robot.camera(size)] + heldout_cameras(robot, 3, size, seed)

@@ -97,6 +97,22 @@ class LearningRates:
             _check(f"lrs.{f.name}", getattr(self, f.name), 0.0, open_lo=True)
 
 
+def fit_raster(size: int) -> RasterConfig:
+    """Training rasterizer settings for ``size``² images: every tile composited, tiles as the planner's
+    (4 px up to 128, 8 up to 256, else 16; ``objective.planning_raster``), 1,024 hits per tile and 64
+    per Gaussian.
+
+    A zoomed training view (focal length up to 5x) makes each Gaussian cover up to 25 times as many
+    tiles. With the earlier 16-px tiles, 512 hits per tile and 8 per Gaussian, the Fetch's zoomed
+    views dropped thousands of their back-most hits at 192^2 (up to 6,178 per image; 500-600 at
+    96^2), so the fit trained against renders that were not the model's. These settings drop none on
+    the same views (``benchmarks/BENCHMARKS.md``, "Gaussian fit").
+    """
+    tile = 4 if size <= 128 else 8 if size <= 256 else 16
+    return RasterConfig(tile_size=tile, max_gaussians_per_tile=1024, intersections_per_gaussian=64,
+                        active_tile_fraction=1.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
     """Everything a fit depends on (hashable; saved with the checkpoint). A value
@@ -134,7 +150,8 @@ class FitConfig:
       prune_until: fraction of the steps after which re-seeding stops.
       pool_factor: re-seeding draws from ``pool_factor * N`` fresh surface samples.
       seed: seeds every random choice of the fit.
-      raster: rasterizer settings for training.
+      raster: rasterizer settings for training; None (the default): ``fit_raster(image_size)``,
+        which composites every hit of the zoomed training views.
       init: initial shapes.
     """
 
@@ -160,7 +177,7 @@ class FitConfig:
     prune_until: float = 0.8
     pool_factor: int = 4
     seed: int = 0
-    raster: RasterConfig = RasterConfig(max_gaussians_per_tile=512, active_tile_fraction=1.0)
+    raster: RasterConfig | None = None
     init: InitConfig = InitConfig()
 
     def __post_init__(self):
@@ -178,15 +195,22 @@ class FitConfig:
         if self.view_dir not in VIEW_DIRS:
             raise ValueError(f"view_dir: expected one of {VIEW_DIRS}, got {self.view_dir!r}")
         for name, cls in (("lrs", LearningRates), ("raster", RasterConfig), ("init", InitConfig)):
-            if not isinstance(getattr(self, name), cls):
+            if not isinstance(getattr(self, name), cls) and not (name == "raster" and self.raster is None):
                 raise ValueError(f"{name}: expected a {cls.__name__}, got {getattr(self, name)!r}")
         # Tuples (the config is hashable: a static argument of the jitted step).
         object.__setattr__(self, "elevation_deg", _check_interval("elevation_deg", self.elevation_deg, -90.0, 90.0))
         if self.zoom is not None:
             object.__setattr__(self, "zoom", _check_interval("zoom", self.zoom, 0.0))
 
+    @property
+    def train_raster(self) -> RasterConfig:
+        """The rasterizer settings training uses: ``raster``, or ``fit_raster(image_size)`` if None (kept
+        unresolved, so ``dataclasses.replace(config, image_size=...)`` sizes it again)."""
+        return fit_raster(self.image_size) if self.raster is None else self.raster
+
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings, with the rasterizer's as training uses them."""
+        return {**dataclasses.asdict(self), "raster": dataclasses.asdict(self.train_raster)}
 
 
 # ---------------------------------------------------------------------------
