@@ -8,7 +8,7 @@ Each seed's problem is ``vrrt demo``'s (scene, goal, MuJoCo goal image at 192²,
 96² with the demo's settings; ``vrrt_jax.demo``). The search runs once; then each variant polishes
 its tree (``Planner.refine_result``): ``--sweeps`` lists ``RefineConfig.sweep_points`` values (0: the
 demo's polish without the sweep), ``--passes`` the sweep's passes, ``--margins`` its
-``sweep_margin`` values. Paired on the same trees, the variants
+``sweep_margin`` values; ``--model`` plans with another checkpoint. Paired on the same trees, the variants
 differ only by the polish. Records per seed and variant: success (collision-free path within
 0.05 rad mean joint error), the error per joint, the full-size losses at the final pose and at the
 true goal, and the polish's seconds. Writes ``benchmarks/diagnostics/refine_sweep_<device><tag>.json``
@@ -28,6 +28,7 @@ import vrrt_jax  # noqa: F401
 from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.planning.refine import RefineConfig
+from vrrt_jax.render import checkpoint
 
 
 def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None = None) -> list[tuple[str, RefineConfig]]:
@@ -109,6 +110,7 @@ def main(argv=None):
     p.add_argument("--sweeps", default="0,16,32")
     p.add_argument("--passes", type=int, default=1)
     p.add_argument("--margins", help="RefineConfig.sweep_margin values of the sweeps (default: the demo's)")
+    p.add_argument("--model", help="Gaussian checkpoint to plan with instead of the shipped one ('{robot}': the robot's name)")
     p.add_argument("--tag", default="")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "diagnostics"))
     args = p.parse_args(argv)
@@ -117,12 +119,13 @@ def main(argv=None):
         p.error("the demo polishes only on a CPU (refine_size); run this on one")
     cases = variants(settings.refine, args.sweeps, args.passes, args.margins)
     meta = stamp(dict(robots=args.robots, seeds=args.seeds, size=settings.size, refine_size=settings.refine_size,
-                      variants={n: dataclasses.asdict(c) for n, c in cases}))
+                      variants={n: dataclasses.asdict(c) for n, c in cases}, model=args.model or "shipped"))
     path = os.path.join(args.out, f"refine_sweep_{device_name()}{args.tag}")
     rows = []
     for robot_name in args.robots.split(","):
         robot = get_robot(robot_name)
-        planner = demo_planner(robot, settings)
+        gaussians = None if args.model is None else checkpoint.load(args.model.format(robot=robot_name), robot)[0]
+        planner = demo_planner(robot, settings, gaussians)
         for seed in parse_seeds(args.seeds):
             rows += run_seed(robot, seed, planner, settings, cases)
             write(rows, meta, path)
