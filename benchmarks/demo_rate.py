@@ -42,7 +42,7 @@ def parse_seeds(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
-def loss_at(robot, q_goal, q_final, size: int, gaussians=None) -> tuple[float, float]:
+def loss_at(robot, q_goal, q_final, size: int, gaussians=None, supersample: int = 1) -> tuple[float, float]:
     """Image loss (``gaussians``, default the shipped model, vs MuJoCo's goal image) at the true goal and at
     the final pose."""
     from vrrt_jax.kinematics import make_kinematics
@@ -51,7 +51,7 @@ def loss_at(robot, q_goal, q_final, size: int, gaussians=None) -> tuple[float, f
     from vrrt_jax.render.objective import visual_goal
 
     cam = robot.camera(size)
-    with MujocoRenderer(robot, width=size, height=size) as r:
+    with MujocoRenderer(robot, width=size, height=size, supersample=supersample) as r:
         goal = r.render(np.asarray(q_goal), cam, depth=False).rgb
     gaussians = load_shipped(robot) if gaussians is None else gaussians
     objective = visual_goal(gaussians, make_kinematics(robot), cam, goal)
@@ -102,6 +102,7 @@ def main(argv=None):
                                    config=dataclasses.replace(settings.config, **config_overrides))
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
                   "refine": repr(settings.refine) if settings.refine_size else None, "restarts": settings.restarts,
+                  "goal_supersample": settings.goal_supersample,
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
                   "models": {name: model_record(get_robot(name), args.model) for name in args.robots.split(",")}})
@@ -117,7 +118,8 @@ def main(argv=None):
                 with np.load(os.path.join(out, "demo", "plan.npz")) as z:
                     history = z["history_best_loss"][: int(r["iterations"])]
             wall = time.perf_counter() - t0
-            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size, gaussians)
+            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size, gaussians,
+                                           settings.goal_supersample)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],

@@ -6,19 +6,20 @@
 # /tmp/vrrt-fit by an earlier call, is copied, not rerun; FIT_S (default 520) bounds the call: a fit
 # starts only while its line's estimate (first field, seconds on an H100, data and evaluation included)
 # still fits. FIT_ARGS is appended to every run (a CPU smoke test: tiny sizes and step counts).
-# The Gaussian count stays at the shipped 2,000 for the robots' planning cost on a CPU; the rows with
-# more are there to say what the count would buy.
+# The Gaussian count stays at the shipped 2,000 for the robots' planning cost on a CPU.
 set -uo pipefail
 out=${1:?output folder}
 budget=${FIT_S:-520}
 keep=/tmp/vrrt-fit
 mkdir -p "$out" "$keep"
-common="--steps 3000 --size 192 --zoom 1,5 --poses 200 --views-per-pose 12 --eval-poses 8"
+# Training images supersampled (4 x 4 samples a pixel, FitConfig's default since 2026-12-24) at the CPU
+# demo's scale: 96² with focal x1-5 spans the 96² search and the 192² polish. The first GPU fits (192²,
+# plain renders; benchmarks/results/fit_gpu_h100/) scored higher at 480² but lower at the demo's 192².
+common="--steps 3000 --size 96 --zoom 1,5 --poses 200 --views-per-pose 12 --eval-poses 8 --supersample 4"
 fits=(
-  "150|fetch_g2000|--robots fetch --gaussians 2000 --time-budget 110"
-  "130|ur5e_robotiq_g2000|--robots ur5e_robotiq --gaussians 2000 --time-budget 100"
-  "130|panda_g2000|--robots panda --gaussians 2000 --time-budget 100"
-  "150|fetch_g4000|--robots fetch --gaussians 4000 --time-budget 110"
+  "90|fetch_aa96|--robots fetch --gaussians 2000 --time-budget 70"
+  "90|ur5e_robotiq_aa96|--robots ur5e_robotiq --gaussians 2000 --time-budget 70"
+  "90|panda_aa96|--robots panda --gaussians 2000 --time-budget 70"
 )
 t0=$SECONDS
 for line in "${fits[@]}"; do
@@ -46,6 +47,7 @@ for line in "${fits[@]}"; do
     echo "fit: $name failed or ran out of time (rc $?)"; cp -r "$keep/$name" "$out/$name.failed"
     rm -rf "${keep:?}/$name"
   fi
-  tail -n 2 "$out"/"$name"*/log.txt
+  rm -f "$out/$name/log.txt"  # (the device returns at most 8 files: checkpoint and JSON only)
+  tail -n 2 "$keep/$name/log.txt"
 done
 echo "fit: $((SECONDS - t0)) s"

@@ -43,22 +43,26 @@ def main(argv=None):
     p.add_argument("--eval-poses", type=int, default=16)
     p.add_argument("--zoom", default="1,3", help="lo,hi focal-length multiples of the training cameras")
     p.add_argument("--time-budget", type=float, default=None, help="seconds of optimisation per robot")
+    p.add_argument("--supersample", type=int, default=FitConfig().supersample,
+                   help="MuJoCo's samples per pixel side in the training and held-out images (1: plain renders)")
+    p.add_argument("--init", help="start from this checkpoint ('{robot}': the robot's name) instead of the meshes")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     for name in args.robots.split(","):
         robot = get_robot(name)
         config = dataclasses.replace(FitConfig(), n_gaussians=args.gaussians, steps=args.steps, image_size=args.size,
                                      batch_size=args.batch, n_poses=args.poses,
-                                     views_per_pose=args.views_per_pose,
+                                     views_per_pose=args.views_per_pose, supersample=args.supersample,
                                      zoom=tuple(float(z) for z in args.zoom.split(",")))
         t0 = time.perf_counter()
-        rg, history = fit(robot, config, progress=False, log_every=100, time_budget_s=args.time_budget)
+        init = None if args.init is None else checkpoint.load(args.init.format(robot=name), robot)[0]
+        rg, history = fit(robot, config, progress=False, log_every=100, time_budget_s=args.time_budget, init=init)
         fit_s = time.perf_counter() - t0
-        ev = evaluate(rg, robot, n_poses=args.eval_poses, cameras=None, size=480)
-        meta = {"fit": config.to_json(), "heldout": {k: v for k, v in ev.items() if k != "per_view"},
+        ev = evaluate(rg, robot, n_poses=args.eval_poses, cameras=None, size=480, supersample=args.supersample)
+        meta = {"fit": config.to_json(), "init": args.init, "heldout": {k: v for k, v in ev.items() if k != "per_view"},
                 "history": {k: v for k, v in history.items() if k in ("step", "loss", "render_s", "train_s", "steps_done")}}
         path = checkpoint.save(os.path.join(args.out, f"{name}.npz"), rg, meta, robot=robot)
-        report = {**stamp({"robot": name, **config.to_json()}), "fit_seconds": fit_s, "heldout": meta["heldout"],
+        report = {**stamp({"robot": name, **config.to_json(), "init": args.init}), "fit_seconds": fit_s, "heldout": meta["heldout"],
                   "final_loss": history["loss"][-1] if history["loss"] else None, "checkpoint": os.path.basename(path)}
         with open(os.path.join(args.out, f"fit_{name}.json"), "w") as f:
             json.dump(report, f, indent=2, default=float)

@@ -72,7 +72,8 @@ def main(argv=None):
             q_end = final_pose(run)
             if q_end is None:
                 raise SystemExit(f"{path}: run {run['robot']} {run['seed']} has no final pose (rerun demo_rate.py)")
-            with MujocoRenderer(robot, width=camera.width, height=camera.height) as r:
+            with MujocoRenderer(robot, width=camera.width, height=camera.height,
+                                supersample=settings.goal_supersample) as r:
                 image_goal = np.asarray(r.render(q_goal, camera, depth=False).rgb, np.float64)
                 image_end = np.asarray(r.render(q_end, camera, depth=False).rgb, np.float64)
             # The goal without its obstacles: the model's loss at the goal is then its own error alone.
@@ -83,7 +84,8 @@ def main(argv=None):
                              images_mse=float(np.mean((image_goal - image_end) ** 2)),
                              loss_at_goal=loss_goal, loss_at_end=loss_end))
             print(rows[-1], flush=True)
-    meta = stamp({"results": args.results, "size": settings.goal_size, "model": args.model or "shipped"})
+    meta = stamp({"results": args.results, "size": settings.goal_size, "model": args.model or "shipped",
+                  "goal_supersample": settings.goal_supersample})
     md = ("# Half-turned joints: what MuJoCo's images and the model see\n\n" + markdown_stamp(meta)
           + "\nFailed demo runs ending with one joint more than 2.5 rad off (the rest within 0.2 rad). "
             "'Images differ': mean squared difference of MuJoCo's renders of the goal and of the final "

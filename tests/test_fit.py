@@ -185,10 +185,12 @@ def test_dataset_matches_mujoco(fitted):
     assert data.rgb.dtype == jnp.uint8 and data.rgb.shape == (CONFIG.n_poses * CONFIG.views_per_pose, SIZE, SIZE, 3)
     m = 7
     cam = jax.tree.map(lambda x: x[m], data.cameras)
-    with MujocoRenderer(robot, width=SIZE, height=SIZE) as r:
+    assert CONFIG.supersample == 4  # the default: edges as a camera sees them
+    with MujocoRenderer(robot, width=SIZE, height=SIZE, supersample=CONFIG.supersample) as r:
         f = r.render(np.asarray(data.qs[int(data.pose_index[m])], np.float64), cam)
     np.testing.assert_allclose(np.asarray(data.rgb[m]) / 255.0, f.rgb, atol=1 / 255 + 1e-6)
-    np.testing.assert_array_equal(np.asarray(data.mask[m]), f.mask)
+    np.testing.assert_allclose(np.asarray(data.mask[m]) / 255.0, f.coverage, atol=0.5 / 255 + 1e-6)
+    assert np.any((np.asarray(data.mask[m]) > 0) & (np.asarray(data.mask[m]) < 255))  # soft edges
 
 
 # ---------------------------------------------------------------------------

@@ -138,3 +138,30 @@ def test_obstacle_pixels_and_the_weights_that_leave_occluded_robot_pixels_out():
     np.testing.assert_array_equal(w[0] == 0, hidden & ~photo.mask)
     assert views[0]["ignored_pixels"] == int((w[0] == 0).sum())
     assert occlusion_weights(robot, None, [cam], None, [{}]) is None
+
+
+def test_supersampling_is_the_mean_of_a_finer_render(rng):
+    """``supersample=k``: each pixel is the mean of the k x k pixels of the same view rendered k times
+    larger (the camera scaled, ``scale_camera``); coverage is the robot's fraction of them, the mask
+    where it is at least half, the depth the sample nearest the centre. k = 1 is the plain render."""
+    from vrrt_jax.camera import scale_camera
+
+    robot = get_robot("fetch")
+    q = robot.random_q(rng, 1)[0]
+    cam = robot.camera(40, 32)
+    options = RenderOptions(background=(0.2, 0.4, 0.9))
+    with MujocoRenderer(robot, width=40, height=32, supersample=3) as r:
+        frame = r.render(q, cam, options)
+    with MujocoRenderer(robot, width=120, height=96) as r:
+        fine = r.render(q, scale_camera(cam, 3), options)
+    np.testing.assert_allclose(frame.rgb, fine.rgb.reshape(32, 3, 40, 3, 3).mean(axis=(1, 3)), atol=1e-6)
+    coverage = fine.mask.reshape(32, 3, 40, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(frame.coverage, coverage, atol=1e-6)
+    np.testing.assert_array_equal(frame.mask, coverage >= 0.5)
+    np.testing.assert_array_equal(frame.depth, fine.depth[1::3, 1::3])
+    assert np.any((frame.coverage > 0) & (frame.coverage < 1))  # soft edges
+    plain = render(robot, q, cam, options=options)
+    np.testing.assert_array_equal(plain.coverage, plain.mask.astype(np.float32))
+    for bad in (0, 2.5, True, 200):
+        with pytest.raises(RenderError, match="supersample"):
+            MujocoRenderer(robot, width=40, height=32, supersample=bad)

@@ -228,7 +228,7 @@ def cmd_fit(args) -> int:
         check_range(flag, value, lo, hi)
     # FitConfig checks its fields; its errors name them, here renamed to the flags.
     flags = {"n_gaussians": "--gaussians", "steps": "--steps", "image_size": "--size", "n_poses": "--poses",
-             "seed": "--seed"}
+             "seed": "--seed", "supersample": "--supersample"}
     try:
         config = dataclasses.replace(FitConfig(), **{f: getattr(args, flag[2:]) for f, flag in flags.items()})
     except ValueError as e:
@@ -467,6 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--steps", type=int, default=3000)
     s.add_argument("--size", type=int, default=256, help="training image size (px)")
     s.add_argument("--poses", type=int, default=200, help="training configurations (12 views each)")
+    s.add_argument("--supersample", type=int, default=4,
+                   help="MuJoCo's samples per pixel side in the training images, averaged (1: plain renders)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--eval-poses", type=int, default=8)
     s.add_argument("--eval-size", type=int, default=480)

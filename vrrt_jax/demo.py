@@ -37,7 +37,10 @@ class DemoSettings:
     size: the tree search's image size. refine_size: the goal image's size,
     on which the best node is polished (``Planner(refine_size=...)``); None:
     the goal is rendered at ``size`` and not polished; refine: the polish's settings;
-    restarts: fresh trees after one that stalls early (``Planner.plan``).
+    restarts: fresh trees after one that stalls early (``Planner.plan``);
+    goal_supersample: MuJoCo renders the goal with this many samples per pixel
+    side, averaged, as a camera's pixels integrate (``MujocoRenderer``; 1: one
+    sample at each pixel's centre, the staircase edges of a plain render).
     """
 
     size: int
@@ -47,6 +50,7 @@ class DemoSettings:
     refine: RefineConfig = RefineConfig()
     restarts: int = 0
     goal_distance: tuple[float, float] = (0.9, 1.1)
+    goal_supersample: int = 4
 
     @property
     def goal_size(self) -> int:
@@ -93,7 +97,8 @@ def demo_problem(robot, seed: int, settings: DemoSettings, checker):
     scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
     q_goal = sample_goal(robot, scene, rng, settings.goal_distance, checker=checker)
     camera = robot.camera(settings.goal_size)
-    with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size) as r:
+    with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size,
+                        supersample=settings.goal_supersample) as r:
         goal_rgb = r.render(q_goal, camera, depth=False).rgb
     return scene, q_goal, camera, goal_rgb
 

@@ -169,13 +169,16 @@ class TrainState(NamedTuple):
 def _view_loss(rg, kin, q, cam, rgb_u8, mask, bg, config: FitConfig):
     raster = config.train_raster
     out = rasterize(G.pose(rg, forward_kinematics(kin, q), cam, raster), cam, bg, raster)
-    target = jnp.where(mask[..., None], rgb_u8.astype(jnp.float32) / 255.0, bg)
+    # The render on white (MuJoCo's) moved onto ``bg``: a pixel the robot covers by a fraction ``a`` is
+    # ``a * robot + (1 - a) * white``, so ``(1 - a) * (bg - white)`` makes it ``a * robot + (1 - a) * bg``.
+    coverage = mask.astype(jnp.float32) / 255.0
+    target = rgb_u8.astype(jnp.float32) / 255.0 + (1.0 - coverage[..., None]) * (bg - 1.0)
     l1 = jnp.mean(jnp.abs(out.rgb - target))
     loss = (1.0 - config.ssim_weight) * l1
     if config.ssim_weight > 0:
         loss = loss + config.ssim_weight * (1.0 - ssim(out.rgb, target))
     if config.mask_weight > 0:
-        loss = loss + config.mask_weight * jnp.mean(jnp.abs(out.alpha - mask.astype(jnp.float32)))
+        loss = loss + config.mask_weight * jnp.mean(jnp.abs(out.alpha - coverage))
     mse = jnp.mean(jnp.square(out.rgb - target))
     return loss, (mse, out.overflow)
 
@@ -354,7 +357,8 @@ def fit_meta(config: FitConfig, evaluation: dict | None = None, history: dict | 
     evaluation (PSNR, size, worst view, overflow) and timings."""
     meta: dict[str, Any] = dict(fit=config.to_json())
     if evaluation is not None:
-        meta["heldout"] = {k: evaluation[k] for k in ("psnr", "psnr_min", "size", "overflow") if k in evaluation}
+        meta["heldout"] = {k: evaluation[k] for k in ("psnr", "psnr_min", "size", "overflow", "supersample")
+                           if k in evaluation}
         meta["heldout_psnr"] = float(evaluation["psnr"])
     if history is not None:
         meta["train_s"] = float(history.get("train_s", float("nan")))
@@ -400,6 +404,7 @@ def evaluate(
     raster: RasterConfig | None = None,
     batch_size: int = 4,
     progress: bool = False,
+    supersample: int = 4,
 ) -> dict:
     """PSNR against MuJoCo on held-out poses and cameras (white background).
 
@@ -414,11 +419,13 @@ def evaluate(
       qs: explicit [n, d] configurations instead of random ones.
       raster: rasterizer settings; None: ``fit_raster(size)`` with twice its per-tile budget, so no
         hit is dropped (``overflow`` says if one was).
+      supersample: MuJoCo's samples per pixel side (``MujocoRenderer``): 4, edges as a camera sees
+        them; 1, the staircase edges of a plain render (the measure before 2026-12-24).
 
     Returns:
       dict(psnr=mean PSNR over all images (dB), per_view=[n_poses, n_cameras]
       PSNR, psnr_min=worst image, overflow=max dropped hits of any image,
-      size=size).
+      size=size, supersample=supersample).
     """
     kin = make_kinematics(robot) if kin is None else kin
     if raster is None:
@@ -435,7 +442,7 @@ def evaluate(
     overflow = 0
     white = jnp.ones(3, jnp.float32)
     bar = tqdm(total=len(pairs), desc="evaluate", dynamic_ncols=True, disable=not progress)
-    with MujocoRenderer(robot, width=size, height=size) as r:
+    with MujocoRenderer(robot, width=size, height=size, supersample=supersample) as r:
         for s in range(0, len(pairs), batch_size):
             chunk = pairs[s : s + batch_size]
             pad = chunk + [chunk[-1]] * (batch_size - len(chunk))  # one compiled shape
@@ -455,4 +462,5 @@ def evaluate(
         psnr_min=float(per_view.min()),
         overflow=overflow,
         size=int(size),
+        supersample=int(supersample),
     )

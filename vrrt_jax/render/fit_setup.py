@@ -127,6 +127,11 @@ class FitConfig:
       n_poses: random training configurations.
       views_per_pose: cameras per configuration.
       image_size: training images are ``image_size`` squared.
+      supersample: MuJoCo renders each training image with this many samples
+        per pixel side and averages them (``MujocoRenderer``): edges as a
+        camera sees them. A plain render's staircase edges change with the
+        sub-pixel pose and no smooth model matches them; 4 leaves 1.4e-5 of
+        mean squared difference to 6 (Fetch, 192^2).
       steps: optimisation steps.
       batch_size: views per step.
       lrs: learning rates.
@@ -162,6 +167,7 @@ class FitConfig:
     n_poses: int = 200
     views_per_pose: int = 12
     image_size: int = 256
+    supersample: int = 4
     steps: int = 10000
     batch_size: int = 8
     lrs: LearningRates = LearningRates()
@@ -184,6 +190,7 @@ class FitConfig:
         for name, lo, hi in (("n_gaussians", 1, math.inf), ("sh_degree", 0, 3), ("n_poses", 1, math.inf),
                              ("views_per_pose", 1, math.inf), ("image_size", 8, MAX_IMAGE_SIZE),
                              ("steps", 0, math.inf), ("batch_size", 1, math.inf), ("prune_every", 0, math.inf),
+                             ("supersample", 1, 16),
                              ("pool_factor", 1, math.inf), ("seed", 0, math.inf)):
             _check(name, getattr(self, name), lo, hi, integer=True)
         _check("ssim_weight", self.ssim_weight, 0.0, 1.0)
@@ -274,7 +281,8 @@ class FitData(NamedTuple):
 
     qs: [P, d] configurations. pose_index: [M] int32 pose of each image.
     cameras: ``Camera`` with [M] batch axis. rgb: [M, H, W, 3] uint8 (white
-    background). mask: [M, H, W] bool robot mask.
+    background). mask: [M, H, W] uint8 robot coverage of each pixel times 255
+    (0 or 255 unless supersampled: ``MujocoRenderer``'s ``Frame.coverage``).
     """
 
     qs: jax.Array
@@ -290,21 +298,23 @@ def render_dataset(
     cameras_per_pose: Sequence[Sequence[Camera]],
     *,
     progress: bool = False,
+    supersample: int = 1,
 ) -> FitData:
-    """Render every configuration ``qs[i]`` from each of ``cameras_per_pose[i]``."""
+    """Render every configuration ``qs[i]`` from each of ``cameras_per_pose[i]`` (``supersample``
+    samples per pixel side, averaged)."""
     cams_flat = [c for cams in cameras_per_pose for c in cams]
     size = cams_flat[0].width, cams_flat[0].height
     rgb = np.zeros((len(cams_flat), size[1], size[0], 3), dtype=np.uint8)
-    mask = np.zeros((len(cams_flat), size[1], size[0]), dtype=bool)
+    mask = np.zeros((len(cams_flat), size[1], size[0]), dtype=np.uint8)
     pose_index = np.concatenate([np.full(len(c), i) for i, c in enumerate(cameras_per_pose)]).astype(np.int32)
     bar = tqdm(total=len(cams_flat), desc="render", dynamic_ncols=True, disable=not progress)
-    with MujocoRenderer(robot, width=size[0], height=size[1]) as r:
+    with MujocoRenderer(robot, width=size[0], height=size[1], supersample=supersample) as r:
         for m, (i, cam) in enumerate(zip(pose_index, cams_flat)):
             f = r.render(qs[i], cam, depth=False)
             if m == 0:
                 check_headlight(r, cam)
             rgb[m] = np.clip(np.rint(f.rgb * 255.0), 0, 255).astype(np.uint8)
-            mask[m] = f.mask
+            mask[m] = np.clip(np.rint(f.coverage * 255.0), 0, 255).astype(np.uint8)
             bar.update(1)
     bar.close()
     return FitData(
@@ -367,4 +377,4 @@ def make_dataset(robot: Robot, config: FitConfig, *, progress: bool = False) -> 
                 aim_points=aim,
             )
         )
-    return render_dataset(robot, qs, cams, progress=progress)
+    return render_dataset(robot, qs, cams, progress=progress, supersample=config.supersample)

@@ -4,7 +4,10 @@ Renders RGB, a robot mask and depth at any configuration, from any
 ``vrrt_jax.camera.Camera`` (arbitrary intrinsics included: the OpenGL frustum
 is set from fx, fy, cx, cy), at any size. Defaults follow the paper's goal
 images: white background, robot only (obstacles hidden), no shadows, no
-multisampling.
+multisampling. ``supersample=k`` renders k x k samples per pixel and averages
+them, as a camera's pixel integrates its area: without it every silhouette edge
+is a staircase that depends on the sub-pixel pose, which no smooth model can
+match (``benchmarks/BENCHMARKS.md``, section 16).
 
 The GL backend is chosen when ``vrrt_jax`` is imported (``vrrt_jax.gl``):
 ``MUJOCO_GL`` if set, else EGL if its library loads, else OSMesa. On a machine
@@ -19,7 +22,7 @@ from typing import Iterable, NamedTuple, Sequence
 import mujoco
 import numpy as np
 
-from vrrt_jax.camera import Camera
+from vrrt_jax.camera import Camera, scale_camera
 from vrrt_jax.robots import COLLISION_GROUP, OBSTACLE_GROUP, VISUAL_GROUP, Robot
 from vrrt_jax.scene import FLOOR_GROUP, Scene, compile_scene
 
@@ -32,13 +35,17 @@ class Frame(NamedTuple):
     """One rendered view.
 
     rgb: [H, W, 3] float32 in [0, 1].
-    mask: [H, W] bool, True where the robot is visible.
-    depth: [H, W] float32 camera-frame z in metres (0 where nothing is drawn).
+    mask: [H, W] bool, True where the robot is visible (covers at least half the pixel).
+    depth: [H, W] float32 camera-frame z in metres (0 where nothing is drawn; supersampled: the
+      sample nearest the pixel's centre).
+    coverage: [H, W] float32 in [0, 1], the fraction of the pixel's samples that see the robot
+      (``mask`` as 0 / 1 without supersampling).
     """
 
     rgb: np.ndarray
     mask: np.ndarray
     depth: np.ndarray
+    coverage: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,10 +88,16 @@ class MujocoRenderer:
             frame = r.render(q, robot.camera(480))
     """
 
-    def __init__(self, robot: Robot, scene: Scene | None = None, *, width: int = 480, height: int = 480):
+    def __init__(self, robot: Robot, scene: Scene | None = None, *, width: int = 480, height: int = 480,
+                 supersample: int = 1):
         for name, v in (("width", width), ("height", height)):
             if not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_SIZE:
                 raise RenderError(f"{name} must be an integer in [1, {MAX_SIZE}], got {v!r}")
+        if not isinstance(supersample, (int, np.integer)) or isinstance(supersample, bool) or supersample < 1 \
+                or max(width, height) * supersample > MAX_SIZE:
+            raise RenderError(f"supersample must be an integer >= 1 with {max(width, height)} x supersample "
+                              f"<= {MAX_SIZE}, got {supersample!r}")
+        self.supersample = int(supersample)
         self.robot = robot
         self.scene = scene if scene is not None else Scene(robot.name)
         self.model = compile_scene(robot, self.scene, floor=True)
@@ -95,14 +108,15 @@ class MujocoRenderer:
         extent = float(self.model.stat.extent)
         self.model.vis.map.znear = NEAR_M / extent
         self.model.vis.map.zfar = FAR_M / extent
-        self.model.vis.global_.offwidth = max(int(width), self.model.vis.global_.offwidth)
-        self.model.vis.global_.offheight = max(int(height), self.model.vis.global_.offheight)
+        k = self.supersample
+        self.model.vis.global_.offwidth = max(int(width) * k, self.model.vis.global_.offwidth)
+        self.model.vis.global_.offheight = max(int(height) * k, self.model.vis.global_.offheight)
         self.data = mujoco.MjData(self.model)
         self.width, self.height = int(width), int(height)
         try:
             # One visual geom per model geom at most (nothing else is drawn): a scene of 10,000 boxes
             # would overflow MuJoCo's default buffer of 10,000 and leave the robot out.
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width,
+            self._renderer = mujoco.Renderer(self.model, self.height * k, self.width * k,
                                              max_geom=max(10000, self.model.ngeom + 100))
         except Exception as e:
             raise RenderError(
@@ -182,6 +196,9 @@ class MujocoRenderer:
             )
         if self._renderer is None:
             raise RenderError("renderer is closed")
+        k = self.supersample
+        if k > 1:
+            camera = scale_camera(camera, k)
         self._pose(q)
         r = self._renderer
         opt = self._options(options)
@@ -207,7 +224,14 @@ class MujocoRenderer:
             z = np.where(drawn, z, 0.0).astype(np.float32)
 
         rgb = np.where(drawn[..., None], rgb, np.asarray(options.background, np.float32))
-        return Frame(rgb=rgb, mask=mask, depth=z)
+        if k == 1:
+            return Frame(rgb=rgb, mask=mask, depth=z, coverage=mask.astype(np.float32))
+        # The mean of each pixel's k x k samples (the box filter of a camera's pixel).
+        h, w = self.height, self.width
+        rgb = rgb.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float32)
+        coverage = mask.reshape(h, k, w, k).mean(axis=(1, 3), dtype=np.float32)
+        return Frame(rgb=rgb, mask=coverage >= 0.5, depth=np.ascontiguousarray(z[k // 2 :: k, k // 2 :: k]),
+                     coverage=coverage)
 
     def render_batch(
         self, qs: Iterable, cameras: Camera | Sequence[Camera], options: RenderOptions = RenderOptions(), *, depth: bool = True
@@ -240,8 +264,10 @@ def render(
     options: RenderOptions = RenderOptions(),
     *,
     size: int = 480,
+    supersample: int = 1,
 ) -> Frame:
-    """One-shot render of ``q`` (default camera at ``size`` x ``size``)."""
+    """One-shot render of ``q`` (default camera at ``size`` x ``size``; ``supersample``: samples per pixel
+    side, averaged)."""
     camera = robot.camera(size) if camera is None else camera
-    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
+    with MujocoRenderer(robot, scene, width=camera.width, height=camera.height, supersample=supersample) as r:
         return r.render(q, camera, options)
