@@ -623,6 +623,13 @@ def test_cli_render_errors(capsys, tmp_path, files):
     cli_error(capsys, tmp_path, [*base, "--renderer", "gaussians", "--model", files["panda.npz"], "--out",
                                  tmp_path / "x.png"], r"checkpoint is for robot 'panda', not 'ur5e'")
     cli_error(capsys, tmp_path, [*base, "--out", os.path.join(files["a_file"], "x.png")], r"does not exist")
+    for bad in (0, 17):
+        cli_error(capsys, tmp_path, [*base, "--supersample", bad, "--out", tmp_path / "x.png"],
+                  r"--supersample: expected an integer in \[1, 16\]")
+    cli_error(capsys, tmp_path, ["render", "--robot", "ur5e", "--size", 1024, "--supersample", 8, "--out",
+                                 tmp_path / "x.png"], r"--supersample: 1024x1024 times 8 is more than 4096")
+    cli_error(capsys, tmp_path, [*base, "--renderer", "gaussians", "--supersample", 4, "--out", tmp_path / "x.png"],
+              r"--supersample: the Gaussian renderer draws the robot only")
     (tmp_path / "dir.png").mkdir()
     cli_error(capsys, tmp_path, [*base, "--out", tmp_path / "dir.png"], r"is a folder")
     cli_error(capsys, tmp_path, [*base, "--q", "0,0,0,0,0,inf", "--out", tmp_path / "x.png"], r"--q: contains NaN or Inf")

@@ -165,3 +165,16 @@ def test_demo_plans_with_the_model_it_is_given(tmp_path, monkeypatch):
     np.testing.assert_allclose(seen["means"], np.asarray(shipped.means) + 0.01, atol=1e-6)
     assert main(["demo", "--out", str(tmp_path / "e"), "--quiet"]) == 0
     np.testing.assert_array_equal(seen["means"], np.asarray(shipped.means))
+
+
+def test_render_supersampled_is_the_renderers(tmp_path):
+    """``vrrt render --supersample 3`` writes MuJoCo's supersampled frame (8-bit)."""
+    from vrrt_jax.render.mujoco import MujocoRenderer
+    from vrrt_jax.robots import get_robot
+
+    robot = get_robot("panda")
+    out = tmp_path / "aa.png"
+    assert main(["render", "--robot", "panda", "--size", "40", "--supersample", "3", "--out", str(out), "--quiet"]) == 0
+    with MujocoRenderer(robot, width=40, height=40, supersample=3) as r:
+        frame = r.render(robot.q_start, robot.camera(40), depth=False)
+    np.testing.assert_allclose(iio.imread(out)[..., :3] / 255.0, frame.rgb, atol=0.5 / 255 + 1e-6)

@@ -148,13 +148,18 @@ def cmd_render(args) -> int:
     check_image_path(args.out)
     if args.mask_out is not None:
         check_image_path(args.mask_out, mask=True, name="--mask-out")
+    check_range("--supersample", args.supersample, 1, 16)
     if args.renderer == "mujoco":
-        with MujocoRenderer(robot, scene, width=camera.width, height=camera.height) as r:
+        if max(camera.width, camera.height) * args.supersample > 4096:
+            raise CliError(f"--supersample: {camera.width}x{camera.height} times {args.supersample} is more than "
+                           "4096 px a side")
+        with MujocoRenderer(robot, scene, width=camera.width, height=camera.height, supersample=args.supersample) as r:
             frame = r.render(q, camera, RenderOptions(show_obstacles=scene is not None, show_floor=args.floor),
                              depth=False)
         rgb = frame.rgb
     else:
-        for flag, given in (("--scene", scene is not None), ("--floor", args.floor), ("--mask-out", args.mask_out)):
+        for flag, given in (("--scene", scene is not None), ("--floor", args.floor), ("--mask-out", args.mask_out),
+                            ("--supersample", args.supersample != 1)):
             if given:
                 raise CliError(f"{flag}: the Gaussian renderer draws the robot only; drop {flag} or use --renderer mujoco")
         rgb = render_gaussians(robot, q, camera, args.model)
@@ -437,6 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=int, help="image width and height (px) of the default camera (default 480)")
     s.add_argument("--camera", help="camera file (JSON, see `vrrt camera`): its view and image size")
     s.add_argument("--floor", action="store_true", help="draw a textured floor (MuJoCo only)")
+    s.add_argument("--supersample", type=int, default=1,
+                   help="MuJoCo only: samples per pixel side, averaged, as a camera's pixel integrates (1: one at its "
+                        "centre, staircase edges; the demo's goals use 4)")
     s.add_argument("--renderer", choices=("mujoco", "gaussians"), default="mujoco",
                    help="MuJoCo ground truth, or the differentiable robot Gaussians")
     s.add_argument("--model", help="Gaussian checkpoint (.npz) for --renderer gaussians; default: the shipped one")
