@@ -861,7 +861,9 @@ def test_cli_demo_scene_plot_errors(capsys, tmp_path, files):
         ({"elevation_deg": (10.0, 90.0)}, r"elevation_deg: expected"),
         ({"elevation_deg": (50.0, 10.0)}, r"elevation_deg: expected"),
         ({"lrs": {"means": 1e-3}}, r"lrs: expected a LearningRates"),
-        ({"raster": None}, r"raster: expected a RasterConfig"),
+        ({"raster": {"tile_size": 8}}, r"raster: expected a RasterConfig"),
+        ({"supersample": 0}, r"supersample"),
+        ({"supersample": 2.5}, r"supersample"),
     ],
 )
 def test_fit_config_bad_fields(kwargs, match):
