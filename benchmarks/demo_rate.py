@@ -30,6 +30,7 @@ import vrrt_jax  # noqa: F401
 from vrrt_jax.bench.methods import parse_overrides
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import default_settings, run_demo
+from vrrt_jax.models import load_model
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 from vrrt_jax.render import checkpoint
 
@@ -46,14 +47,13 @@ def loss_at(robot, q_goal, q_final, size: int, gaussians=None, supersample: int 
     """Image loss (``gaussians``, default the shipped model, vs MuJoCo's goal image) at the true goal and at
     the final pose."""
     from vrrt_jax.kinematics import make_kinematics
-    from vrrt_jax.models import load_shipped
     from vrrt_jax.render.mujoco import MujocoRenderer
     from vrrt_jax.render.objective import visual_goal
 
     cam = robot.camera(size)
     with MujocoRenderer(robot, width=size, height=size, supersample=supersample) as r:
         goal = r.render(np.asarray(q_goal), cam, depth=False).rgb
-    gaussians = load_shipped(robot) if gaussians is None else gaussians
+    gaussians = load_model(robot) if gaussians is None else gaussians
     objective = visual_goal(gaussians, make_kinematics(robot), cam, goal)
     return tuple(float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_final))
 
@@ -109,7 +109,7 @@ def main(argv=None):
     runs = []
     for name in args.robots.split(","):
         robot = get_robot(name)
-        gaussians = None if args.model is None else checkpoint.load(args.model.format(robot=name), robot)[0]
+        gaussians = load_model(robot, args.model and args.model.format(robot=name))
         for seed in parse_seeds(args.seeds):
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as out:

@@ -23,8 +23,7 @@ import numpy as np
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.demo import default_settings, demo_checker, demo_problem
 from vrrt_jax.kinematics import make_kinematics
-from vrrt_jax.models import load_shipped
-from vrrt_jax.render import checkpoint
+from vrrt_jax.models import load_model
 from vrrt_jax.render.mujoco import MujocoRenderer
 from vrrt_jax.render.objective import visual_goal
 from vrrt_jax.robots import get_robot
@@ -64,8 +63,7 @@ def main(argv=None):
                 continue
             if run["robot"] not in robots:  # (robot, its checker, Gaussians, kinematics), made once
                 robot = get_robot(run["robot"])
-                gaussians = (load_shipped(robot) if args.model is None
-                             else checkpoint.load(args.model.format(robot=robot.name), robot)[0])
+                gaussians = load_model(robot, args.model and args.model.format(robot=robot.name))
                 robots[run["robot"]] = (robot, demo_checker(robot), gaussians, make_kinematics(robot))
             robot, checker, gaussians, kinematics = robots[run["robot"]]
             _, q_goal, camera, _ = demo_problem(robot, run["seed"], settings, checker)

@@ -28,7 +28,7 @@ import vrrt_jax  # noqa: F401
 from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.planning.refine import RefineConfig
-from vrrt_jax.render import checkpoint
+from vrrt_jax.models import load_model
 
 
 def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None = None) -> list[tuple[str, RefineConfig]]:
@@ -124,7 +124,7 @@ def main(argv=None):
     rows = []
     for robot_name in args.robots.split(","):
         robot = get_robot(robot_name)
-        gaussians = None if args.model is None else checkpoint.load(args.model.format(robot=robot_name), robot)[0]
+        gaussians = load_model(robot, args.model and args.model.format(robot=robot_name))
         planner = demo_planner(robot, settings, gaussians)
         for seed in parse_seeds(args.seeds):
             rows += run_seed(robot, seed, planner, settings, cases)

@@ -26,12 +26,13 @@ from vrrt_jax.camera import Camera, CameraError, scale_camera
 from vrrt_jax.io import (OutputError, check_image_path, check_out_dir, check_writable, read_image, read_mask,
                          write_image, write_mask)
 from vrrt_jax.kinematics import make_kinematics
-from vrrt_jax.models import load_shipped
+from vrrt_jax.models import load_model
 from vrrt_jax.outputs import write_plan_outputs
 from vrrt_jax.planning.vrrt import PlannerConfig, PlannerParams
 from vrrt_jax.render import checkpoint
 from vrrt_jax.render.fit import FitConfig, evaluate, fit
 from vrrt_jax.render.gaussians import render_q
+from vrrt_jax.render.mujoco import MAX_SIZE as MAX_RENDER_SIZE
 from vrrt_jax.render.mujoco import MujocoRenderer, RenderOptions, obstacle_pixels
 from vrrt_jax.render.objective import cut_out
 from vrrt_jax.render.rasterize import RasterConfig
@@ -150,9 +151,9 @@ def cmd_render(args) -> int:
         check_image_path(args.mask_out, mask=True, name="--mask-out")
     check_range("--supersample", args.supersample, 1, 16)
     if args.renderer == "mujoco":
-        if max(camera.width, camera.height) * args.supersample > 4096:
+        if max(camera.width, camera.height) * args.supersample > MAX_RENDER_SIZE:
             raise CliError(f"--supersample: {camera.width}x{camera.height} times {args.supersample} is more than "
-                           "4096 px a side")
+                           f"{MAX_RENDER_SIZE} px a side")
         with MujocoRenderer(robot, scene, width=camera.width, height=camera.height, supersample=args.supersample) as r:
             frame = r.render(q, camera, RenderOptions(show_obstacles=scene is not None, show_floor=args.floor),
                              depth=False)
@@ -208,16 +209,8 @@ def cmd_camera(args) -> int:
     return 0
 
 
-def load_gaussians(robot, model_path: str | None):
-    """The shipped model of ``robot``, or the checkpoint at ``model_path``."""
-    if model_path is None:
-        return load_shipped(robot)
-    rg, _ = checkpoint.load(model_path, robot)
-    return rg
-
-
 def render_gaussians(robot, q, camera, model_path: str | None) -> np.ndarray:
-    rg = load_gaussians(robot, model_path)
+    rg = load_model(robot, model_path)
     raster = RasterConfig(max_gaussians_per_tile=1024)
     # One compiled program (cached across runs), not op by op.
     render = jax.jit(lambda rg, kin, q, camera: render_q(rg, kin, q, camera, jnp.ones(3), raster).rgb)
@@ -372,7 +365,7 @@ def cmd_plan(args) -> int:
     target = goals if mask is None else cut_out(goals, mask, background)
     weight = occlusion_weights(robot, scene, cameras, mask, views)
     one = len(cameras) == 1
-    planner = Planner(robot, load_gaussians(robot, args.model), cameras=[scale_camera(c, 1 / k) for c in cameras],
+    planner = Planner(robot, load_model(robot, args.model), cameras=[scale_camera(c, 1 / k) for c in cameras],
                       config=config, params=params, refine_size=max(h, w) if k > 1 else None,
                       restarts=args.restarts)
     out = planner.plan(target[0] if one else target, q_start=start, scene=scene, seed=args.seed,
@@ -402,9 +395,8 @@ def cmd_demo(args) -> int:
     if args.size is not None and not 8 <= args.size <= 4096:
         raise CliError(f"--size must be in [8, 4096], got {args.size}")
     check_out_dir(args.out, plan=True)
-    gaussians = None if args.model is None else load_gaussians(robot, args.model)
     summary = demo.run_demo(args.robot, seed=args.seed, out_dir=args.out, size=args.size, progress=not args.quiet,
-                            gaussians=gaussians)
+                            gaussians=load_model(robot, args.model))
     report(args, summary)
     return 0
 

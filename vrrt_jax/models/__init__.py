@@ -33,3 +33,9 @@ def load_shipped(robot, with_meta: bool = False):
     """The shipped ``RobotGaussians`` of ``robot`` (and its metadata if asked)."""
     rg, meta = checkpoint.load(shipped_path(robot.name), robot)
     return (rg, meta) if with_meta else rg
+
+
+def load_model(robot, path: str | None = None):
+    """The ``RobotGaussians`` of the checkpoint at ``path`` (checked to be ``robot``'s), or the shipped
+    model if None."""
+    return load_shipped(robot) if path is None else checkpoint.load(path, robot)[0]

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from vrrt_jax.camera import Camera, scale_camera
+from vrrt_jax.render.objective import downsample
 from vrrt_jax.robots import COLLISION_GROUP, OBSTACLE_GROUP, VISUAL_GROUP, Robot
 from vrrt_jax.scene import FLOOR_GROUP, Scene, compile_scene
 
@@ -227,9 +228,8 @@ class MujocoRenderer:
         if k == 1:
             return Frame(rgb=rgb, mask=mask, depth=z, coverage=mask.astype(np.float32))
         # The mean of each pixel's k x k samples (the box filter of a camera's pixel).
-        h, w = self.height, self.width
-        rgb = rgb.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float32)
-        coverage = mask.reshape(h, k, w, k).mean(axis=(1, 3), dtype=np.float32)
+        rgb = downsample(rgb, k)
+        coverage = downsample(mask, k, channels=False)
         return Frame(rgb=rgb, mask=coverage >= 0.5, depth=np.ascontiguousarray(z[k // 2 :: k, k // 2 :: k]),
                      coverage=coverage)
 
