@@ -87,7 +87,12 @@ def main(argv=None):
     p.add_argument("--restarts", type=int, help="fresh trees after one that stalls early (default: the demo's)")
     p.add_argument("--model", help="Gaussian checkpoint to plan with instead of the shipped one; '{robot}' in the "
                                    "path is replaced by each robot's name")
+    p.add_argument("--merge", nargs="+", metavar="JSON",
+                   help="plan nothing: join earlier runs' results files (one setting, e.g. seed slices run in "
+                        "parallel by device_demo_tune.sh) into one, written as --out/demo_rate_<device><tag>")
     args = p.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.out, args.tag)
     settings = default_settings(args.size)
     if args.restarts is not None:
         settings = dataclasses.replace(settings, restarts=args.restarts)
@@ -132,12 +137,37 @@ def main(argv=None):
             write(args.out, meta, runs, settings.size, args.tag)
 
 
+def merge(paths: list[str], out_dir: str, tag: str = "") -> None:
+    """One results file from several made with the same settings (their runs in the order given; the stamp
+    is the first file's, with every file's seeds and commit listed)."""
+    import json
+
+    files = [json.load(open(path)) for path in paths]
+    same = ("size", "refine_size", "config", "params", "refine", "restarts", "goal_supersample", "overrides")
+    for path, f in zip(paths[1:], files[1:]):
+        differ = [k for k in same if f["settings"].get(k) != files[0]["settings"].get(k)]
+        if differ:
+            raise SystemExit(f"demo_rate --merge: {path} differs from {paths[0]} in {', '.join(differ)}")
+    meta = {k: v for k, v in files[0].items() if k != "runs"}
+    meta["settings"] = {**files[0]["settings"], "seeds": " + ".join(f["settings"]["seeds"] for f in files),
+                        "merged_from": [dict(path=os.path.basename(path), commit=f.get("commit"),
+                                             seeds=f["settings"]["seeds"], runs=len(f["runs"]))
+                                        for path, f in zip(paths, files)]}
+    runs = [r for f in files for r in f["runs"]]
+    seen = [(r["robot"], r["seed"]) for r in runs]
+    twice = sorted({k for k in seen if seen.count(k) > 1})
+    if twice:
+        raise SystemExit(f"demo_rate --merge: runs in more than one file: {twice}")
+    # write() names the file after this machine's device; a merge keeps the one the runs were made on.
+    write(out_dir, meta, runs, files[0]["settings"]["size"], tag, device=device_name(files[0]["device"]))
+
+
 def by_robot(runs: list[dict]) -> list[tuple[str, list[dict]]]:
     """(robot, its runs) in the order the robots first appear."""
     return [(name, [r for r in runs if r["robot"] == name]) for name in dict.fromkeys(r["robot"] for r in runs)]
 
 
-def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") -> None:
+def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "", device: str | None = None) -> None:
     rows = []
     for name, rs in by_robot(runs):
         rows.append([name, f"{sum(r['success'] for r in rs)} / {len(rs)}",
@@ -193,7 +223,7 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "") 
                    [[r["robot"], r["seed"], "yes" if r["success"] else "no", f"{r['mean_joint_error']:.3f}",
                      f"{r['wall_seconds']:.0f}", f"{r['compile_seconds']:.0f}", f"{r['plan_seconds']:.0f}", polished(r),
                      trees(r)] for r in timed]))
-    write_results(os.path.join(out_dir, f"demo_rate_{device_name()}{tag}"), {**meta, "runs": runs}, md)
+    write_results(os.path.join(out_dir, f"demo_rate_{device or device_name()}{tag}"), {**meta, "runs": runs}, md)
 
 
 if __name__ == "__main__":

@@ -43,14 +43,29 @@ def device_info() -> dict:
     dev = jax.devices()[0]
     info = {"platform": dev.platform, "device_kind": dev.device_kind, "n_devices": jax.device_count()}
     if dev.platform == "cpu":
-        info["cpu"] = platform.processor() or platform.machine()
+        info["cpu"] = _cpu_model() or platform.processor() or platform.machine()
         info["cores"] = os.cpu_count()
+        if hasattr(os, "sched_getaffinity"):  # the cores this process may run on (taskset, containers)
+            info["usable_cores"] = len(os.sched_getaffinity(0))
     return info
 
 
-def device_name() -> str:
-    """A short file-name-safe device name: 'cpu', 'nvidia-h100-80gb-hbm3', ..."""
-    info = device_info()
+def _cpu_model() -> str | None:
+    """The CPU's model name from ``/proc/cpuinfo`` (Linux), else None."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def device_name(info: dict | None = None) -> str:
+    """A short file-name-safe device name: 'cpu', 'nvidia-h100-80gb-hbm3', ...; of ``info`` (a results
+    file's ``device`` stamp) if given, else of this process's first device."""
+    info = device_info() if info is None else info
     if info["platform"] == "cpu":
         return "cpu"
     return "".join(c if c.isalnum() else "-" for c in info["device_kind"].lower()).strip("-")
@@ -87,7 +102,11 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 def markdown_stamp(meta: dict) -> str:
     dev = meta["device"]
     v = meta["versions"]
+    host = ""
+    if dev.get("platform") == "cpu" and dev.get("cpu"):
+        cores = dev.get("usable_cores") or dev.get("cores")
+        host = f", {dev['cpu']}" + (f", {cores} cores" if cores else "")
     return (
-        f"Device: {dev.get('device_kind')} ({dev.get('platform')}); jax {v.get('jax')}, mujoco {v.get('mujoco')}, "
+        f"Device: {dev.get('device_kind')} ({dev.get('platform')}{host}); jax {v.get('jax')}, mujoco {v.get('mujoco')}, "
         f"mujoco-mjx {v.get('mujoco-mjx')}; commit {meta['commit']}; {meta['timestamp']}.\n"
     )

@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# The CPU demo's tuning runs on the device machine's CPU cores, as one resumable device call:
+#   source benchmarks/device_setup.sh && VRRT_COMMIT=<sha> bash benchmarks/device_demo_tune.sh OUTDIR
+# `vrrt demo` is the CPU path, so its settings are chosen on CPU runs; the device machine has 16 cores
+# where this one has 2. Each slice (robot, seeds) is one `benchmarks/demo_rate.py` process with JAX on
+# the CPU (JAX_PLATFORMS=cpu), pinned to CORES_PER cores by taskset, WORKERS at a time, each run with
+# restarts 2 (every tree recorded, so 0, 1 and 2 restarts are scored on the same runs). Slices whose
+# results file holds all its seeds, in OUTDIR or kept on the machine in /tmp/vrrt-tune by an earlier
+# call, are not rerun; a slice cut off by TUNE_S (default 540) keeps its finished runs, and the next
+# call reruns only its missing seeds. OUTDIR gets one archive, tune.tar.gz, of every slice's JSON and
+# markdown (the device returns at most 8 files); join them here with `demo_rate.py --merge`.
+# SLICES overrides the list ("robot:first-last ..."); DEMO_ARGS is appended to every run (a CPU smoke
+# test: --set max_iterations=4).
+set -uo pipefail
+out=${1:?output folder}
+budget=${TUNE_S:-540}
+workers=${WORKERS:-8}
+per=${CORES_PER:-2}
+keep=/tmp/vrrt-tune
+mkdir -p "$out" "$keep"
+# Tuning seeds only: the README reports seeds 0-19 (Panda, Fetch) and 0-9 (ur5e_robotiq, ur5e).
+# Round-robin over the robots, so that a call cut short leaves every robot with some seeds.
+slices=(${SLICES:-panda:40-44 fetch:40-44 ur5e_robotiq:20-24 panda:45-49 fetch:45-49 ur5e_robotiq:25-29
+                   panda:50-54 fetch:50-54 ur5e_robotiq:30-34 panda:55-59 fetch:55-59 ur5e_robotiq:35-39
+                   panda:60-64 fetch:60-64 panda:65-69 fetch:65-69 panda:70-74 fetch:70-74 panda:75-79 fetch:75-79})
+ncores=$(nproc)
+t0=$SECONDS
+
+missing_seeds() {  # seeds of slice $2 ($1: robot) in no results file $3* yet, comma-separated
+  python3 - "$1" "$2" "$3" <<'EOF'
+import glob, json, sys
+robot, seeds, stem = sys.argv[1:]
+a, b = (int(x) for x in seeds.split("-"))
+done = {r["seed"] for path in glob.glob(stem + "*.json") for r in json.load(open(path))["runs"] if r["robot"] == robot}
+print(",".join(str(s) for s in range(a, b + 1) if s not in done))
+EOF
+}
+
+slot_pid=()  # the worker running on each group of cores (group i: cores i*per .. i*per+per-1)
+slots=$(( ncores / per < workers ? ncores / per : workers ))
+for slice in "${slices[@]}"; do
+  robot=${slice%%:*}
+  seeds=${slice#*:}
+  tag="_tune_${robot}_${seeds}"
+  todo=$(missing_seeds "$robot" "$seeds" "$keep/demo_rate_cpu${tag}")
+  if [ -z "$todo" ]; then
+    echo "tune: $slice done"; continue
+  fi
+  # a slice cut off by an earlier call goes on in a file of its own: _part2, _part3, ...
+  n=$(ls "$keep"/demo_rate_cpu"${tag}"*.json 2>/dev/null | wc -l)
+  suffix=""
+  [ "$n" -gt 0 ] && suffix=_part$((n + 1))
+  if [ $(( budget - (SECONDS - t0) )) -lt 120 ]; then
+    echo "tune: stopped before $slice (the call's time is spent)"; break
+  fi
+  # wait for a free group of cores
+  slot=-1
+  while [ "$slot" -lt 0 ]; do
+    for ((i = 0; i < slots; i++)); do
+      pid=${slot_pid[$i]:-}
+      if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then slot=$i; break; fi
+    done
+    [ "$slot" -lt 0 ] && sleep 2
+  done
+  cores="$(( slot * per ))-$(( slot * per + per - 1 ))"
+  left=$(( budget - (SECONDS - t0) ))
+  echo "tune: $slice seeds $todo on cores $cores ($left s left)"
+  # shellcheck disable=SC2086
+  JAX_PLATFORMS=cpu timeout "$left" taskset -c "$cores" python benchmarks/demo_rate.py --robots "$robot" \
+    --seeds "$todo" --restarts 2 --out "$keep" --tag "${tag}${suffix}" ${DEMO_ARGS:-} \
+    > "$keep/log${tag}${suffix}.txt" 2>&1 &
+  slot_pid[$slot]=$!
+done
+wait
+for f in "$keep"/log_*.txt; do [ -f "$f" ] && { echo "== $f"; grep -E "seed [0-9]+:|Error|error:" "$f" | tail -n 8; }; done
+tar -C "$keep" -czf "$out/tune.tar.gz" $(cd "$keep" && ls demo_rate_cpu_tune_* log_* 2>/dev/null)
+echo "tune: $((SECONDS - t0)) s"
