@@ -26,16 +26,16 @@ import vrrt_jax  # noqa: F401
 from vrrt_jax.api import _PROGRAMS, Planner
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
 from vrrt_jax.collision import make_checker
-from vrrt_jax.demo import default_settings
+from vrrt_jax.demo import default_settings, demo_cameras
 from vrrt_jax.robots import get_robot
 
 
 def measure(robot_name: str) -> list[dict]:
     robot = get_robot(robot_name)
-    s = default_settings()
-    planner = Planner(robot, size=s.size, config=s.config, params=s.params, checker=make_checker(robot, n_slots=10),
-                      refine_size=s.refine_size)
-    goal = np.ones((s.goal_size, s.goal_size, 3), np.float32)
+    s = default_settings(robot=robot_name)
+    planner = Planner(robot, cameras=demo_cameras(robot, s.size, s.views), config=s.config, params=s.params,
+                      checker=make_checker(robot, n_slots=10), refine_size=s.refine_size)
+    goal = np.ones((s.views, s.goal_size, s.goal_size, 3), np.float32)
     problem, fine = planner._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
     key, params, where = jax.random.key(0), s.params.as_arrays(), problem.q_start.sharding
     placed = lambda shapes: jax.tree.map(  # noqa: E731  (as Planner._compile places them)

@@ -43,18 +43,20 @@ def parse_seeds(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
-def loss_at(robot, q_goal, q_final, size: int, gaussians=None, supersample: int = 1) -> tuple[float, float]:
-    """Image loss (``gaussians``, default the shipped model, vs MuJoCo's goal image) at the true goal and at
-    the final pose."""
+def loss_at(robot, q_goal, q_final, settings, gaussians=None) -> tuple[float, float]:
+    """Image loss (``gaussians``, default the shipped model, vs MuJoCo's goal images without obstacles from
+    the demo's cameras, ``settings``) at the true goal and at the final pose."""
+    from vrrt_jax.demo import demo_cameras
     from vrrt_jax.kinematics import make_kinematics
     from vrrt_jax.render.mujoco import MujocoRenderer
     from vrrt_jax.render.objective import visual_goal
 
-    cam = robot.camera(size)
-    with MujocoRenderer(robot, width=size, height=size, supersample=supersample) as r:
-        goal = r.render(np.asarray(q_goal), cam, depth=False).rgb
+    size = settings.goal_size
+    cams = demo_cameras(robot, size, settings.views)
+    with MujocoRenderer(robot, width=size, height=size, supersample=settings.goal_supersample) as r:
+        goal = np.stack([r.render(np.asarray(q_goal), cam, depth=False).rgb for cam in cams])
     gaussians = load_model(robot) if gaussians is None else gaussians
-    objective = visual_goal(gaussians, make_kinematics(robot), cam, goal)
+    objective = visual_goal(gaussians, make_kinematics(robot), cams, goal)
     return tuple(float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_final))
 
 
@@ -85,6 +87,7 @@ def main(argv=None):
                    help="override a PlannerParams field of the demo's settings (e.g. stop_tolerance=0.005), or "
                         "a PlannerConfig field as config.NAME=VALUE; repeatable")
     p.add_argument("--restarts", type=int, help="fresh trees after one that stalls early (default: the demo's)")
+    p.add_argument("--views", type=int, help="goal cameras (demo.demo_cameras; default: the demo's for each robot)")
     p.add_argument("--model", help="Gaussian checkpoint to plan with instead of the shipped one; '{robot}' in the "
                                    "path is replaced by each robot's name")
     p.add_argument("--merge", nargs="+", metavar="JSON",
@@ -93,9 +96,6 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.merge:
         return merge(args.merge, args.out, args.tag)
-    settings = default_settings(args.size)
-    if args.restarts is not None:
-        settings = dataclasses.replace(settings, restarts=args.restarts)
     overrides = parse_overrides(args.set)
     config_overrides = {k.removeprefix("config."): v for k, v in overrides.items() if k.startswith("config.")}
     param_overrides = {k: v for k, v in overrides.items() if not k.startswith("config.")}
@@ -103,17 +103,28 @@ def main(argv=None):
                | (set(param_overrides) - {f.name for f in dataclasses.fields(PlannerParams)}))
     if unknown:
         p.error(f"--set: not PlannerParams (or config.PlannerConfig) fields: {', '.join(sorted(unknown))}")
-    settings = dataclasses.replace(settings, params=dataclasses.replace(settings.params, **param_overrides),
-                                   config=dataclasses.replace(settings.config, **config_overrides))
+    if args.views is not None and not 1 <= args.views <= 4:
+        p.error(f"--views: expected 1 to 4, got {args.views}")
+
+    def settings_for(robot_name: str):
+        """The demo's settings for ``robot_name`` with this run's changes."""
+        settings = default_settings(args.size, robot_name)
+        changes = {k: v for k, v in (("restarts", args.restarts), ("views", args.views)) if v is not None}
+        return dataclasses.replace(settings, params=dataclasses.replace(settings.params, **param_overrides),
+                                   config=dataclasses.replace(settings.config, **config_overrides), **changes)
+
+    robots = args.robots.split(",")
+    settings = settings_for(robots[0])
     meta = stamp({"size": settings.size, "refine_size": settings.refine_size, "config": repr(settings.config), "params": repr(settings.params),
                   "refine": repr(settings.refine) if settings.refine_size else None, "restarts": settings.restarts,
                   "goal_supersample": settings.goal_supersample,
+                  "views": {name: settings_for(name).views for name in robots},
                   "seeds": args.seeds, "overrides": overrides, "loadavg_start": os.getloadavg(),
                   "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
-                  "models": {name: model_record(get_robot(name), args.model) for name in args.robots.split(",")}})
+                  "models": {name: model_record(get_robot(name), args.model) for name in robots}})
     runs = []
-    for name in args.robots.split(","):
-        robot = get_robot(name)
+    for name in robots:
+        robot, settings = get_robot(name), settings_for(name)
         gaussians = load_model(robot, args.model and args.model.format(robot=name))
         for seed in parse_seeds(args.seeds):
             t0 = time.perf_counter()
@@ -123,8 +134,7 @@ def main(argv=None):
                 with np.load(os.path.join(out, "demo", "plan.npz")) as z:
                     history = z["history_best_loss"][: int(r["iterations"])]
             wall = time.perf_counter() - t0
-            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings.goal_size, gaussians,
-                                           settings.goal_supersample)
+            goal_loss, final_loss = loss_at(robot, r["true_goal"], r["final_q"], settings, gaussians)
             runs.append(dict(robot=name, seed=seed, success=bool(r["success"]), mean_joint_error=r["mean_joint_error"],
                              path_collision_free=bool(r["path_collision_free"]), stop_reason=r["stop_reason"],
                              iterations=r["iterations"], wall_seconds=wall, plan_seconds=r["seconds"],

@@ -29,8 +29,7 @@ import vrrt_jax  # noqa: F401
 from demo_rate import parse_seeds  # benchmarks/ is on the path of a script run from it
 from vrrt_jax.api import Planner
 from vrrt_jax.bench.stamp import device_name, markdown_stamp, markdown_table, stamp, write_results
-from vrrt_jax.collision import make_checker
-from vrrt_jax.demo import default_settings, demo_problem
+from vrrt_jax.demo import default_settings, demo_planner, demo_problem
 from vrrt_jax.planning.stopping import replay
 from vrrt_jax.robots import get_robot
 
@@ -90,10 +89,9 @@ def main(argv=None):
                   "loadavg_start": os.getloadavg()})
     records = []
     for name in args.robots.split(","):
-        robot = get_robot(name)
-        checker = make_checker(robot, n_slots=10)
-        planner = Planner(robot, size=settings.size, config=settings.config, params=settings.params,
-                          checker=checker, refine_size=settings.refine_size)
+        robot, settings = get_robot(name), default_settings(robot=name)
+        planner = demo_planner(robot, settings)
+        checker = planner.checker
         for seed in parse_seeds(args.seeds):
             rows = run_seed(planner, robot, settings, seed, checker)
             records += [dict(robot=name, seed=seed, **r) for r in rows]

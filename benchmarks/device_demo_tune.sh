@@ -9,8 +9,9 @@
 # call, are not rerun; a slice cut off by TUNE_S (default 540) keeps its finished runs, and the next
 # call reruns only its missing seeds. OUTDIR gets one archive, tune.tar.gz, of every slice's JSON and
 # markdown (the device returns at most 8 files); join them here with `demo_rate.py --merge`.
-# SLICES overrides the list ("robot:first-last ..."); DEMO_ARGS is appended to every run (a CPU smoke
-# test: --set max_iterations=4).
+# SLICES overrides the list ("robot:first-last[:variant] ..."; a variant is a name for extra demo_rate
+# arguments, below, and part of the results file's name); DEMO_ARGS is appended to every run (a CPU
+# smoke test: --set max_iterations=4).
 set -uo pipefail
 out=${1:?output folder}
 budget=${TUNE_S:-540}
@@ -19,10 +20,15 @@ per=${CORES_PER:-2}
 keep=/tmp/vrrt-tune
 mkdir -p "$out" "$keep"
 # Tuning seeds only: the README reports seeds 0-19 (Panda, Fetch) and 0-9 (ur5e_robotiq, ur5e).
-# Round-robin over the robots, so that a call cut short leaves every robot with some seeds.
-slices=(${SLICES:-panda:40-44 fetch:40-44 ur5e_robotiq:20-24 panda:45-49 fetch:45-49 ur5e_robotiq:25-29
-                   panda:50-54 fetch:50-54 ur5e_robotiq:30-34 panda:55-59 fetch:55-59 ur5e_robotiq:35-39
+# The ur5e_robotiq views first (issue 22), then Panda and Fetch round-robin (their seeds 40-59 ran here).
+slices=(${SLICES:-ur5e_robotiq:20-24:views2 ur5e_robotiq:25-29:views2 ur5e_robotiq:30-34:views2
+                   ur5e_robotiq:35-39:views2 ur5e_robotiq:20-24:views1 ur5e_robotiq:25-29:views1
+                   ur5e_robotiq:30-34:views1 ur5e_robotiq:35-39:views1
                    panda:60-64 fetch:60-64 panda:65-69 fetch:65-69 panda:70-74 fetch:70-74 panda:75-79 fetch:75-79})
+declare -A variant_args=(
+  [views1]="--views 1"  # one goal camera (the demo's default for every robot but ur5e_robotiq)
+  [views2]="--views 2"  # the default camera and one turned 90 degrees (demo.demo_cameras)
+)
 ncores=$(nproc)
 t0=$SECONDS
 
@@ -39,9 +45,13 @@ EOF
 slot_pid=()  # the worker running on each group of cores (group i: cores i*per .. i*per+per-1)
 slots=$(( ncores / per < workers ? ncores / per : workers ))
 for slice in "${slices[@]}"; do
-  robot=${slice%%:*}
-  seeds=${slice#*:}
-  tag="_tune_${robot}_${seeds}"
+  IFS=: read -r robot seeds variant <<< "$slice"
+  extra=""
+  if [ -n "$variant" ]; then
+    extra=${variant_args[$variant]:-}
+    [ -n "$extra" ] || { echo "tune: unknown variant $variant in $slice"; continue; }
+  fi
+  tag="_tune_${robot}_${seeds}${variant:+_$variant}"
   todo=$(missing_seeds "$robot" "$seeds" "$keep/demo_rate_cpu${tag}")
   if [ -z "$todo" ]; then
     echo "tune: $slice done"; continue
@@ -67,7 +77,7 @@ for slice in "${slices[@]}"; do
   echo "tune: $slice seeds $todo on cores $cores ($left s left)"
   # shellcheck disable=SC2086
   JAX_PLATFORMS=cpu timeout "$left" taskset -c "$cores" python benchmarks/demo_rate.py --robots "$robot" \
-    --seeds "$todo" --restarts 2 --out "$keep" --tag "${tag}${suffix}" ${DEMO_ARGS:-} \
+    --seeds "$todo" --restarts 2 --out "$keep" --tag "${tag}${suffix}" $extra ${DEMO_ARGS:-} \
     > "$keep/log${tag}${suffix}.txt" 2>&1 &
   slot_pid[$slot]=$!
 done

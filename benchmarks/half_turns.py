@@ -38,6 +38,13 @@ def half_turned(run: dict) -> int | None:
     return int(far[0])
 
 
+def model_preferred(run: dict) -> int | None:
+    """The joint most off in a failed run whose final pose the model scored below the true goal, else None."""
+    if run["success"] or not run["final_loss"] < run["goal_loss"]:
+        return None
+    return int(np.argmax(run["joint_errors"]))
+
+
 def final_pose(run: dict) -> np.ndarray | None:
     """The run's final pose: recorded since 2026-12-24, or its chosen tree's with restarts."""
     if run.get("final_q") is not None:
@@ -53,12 +60,15 @@ def main(argv=None):
     p.add_argument("--model", help="Gaussian checkpoint to score with instead of the shipped one; '{robot}' in the "
                                    "path is replaced by the robot's name")
     p.add_argument("--tag", default="", help="suffix of the results file name")
+    p.add_argument("--model-preferred", action="store_true",
+                   help="every failed run whose final pose the model scored below the goal (demo_rate's "
+                        "'model prefers its answer'), half-turned or not; 'joint' is then the one most off")
     args = p.parse_args(argv)
-    settings = default_settings()
+    select = model_preferred if args.model_preferred else half_turned
     rows, robots = [], {}
     for path in args.results:
         for run in json.load(open(path))["runs"]:
-            joint = half_turned(run)
+            joint = select(run)
             if joint is None:
                 continue
             if run["robot"] not in robots:  # (robot, its checker, Gaussians, kinematics), made once
@@ -66,28 +76,36 @@ def main(argv=None):
                 gaussians = load_model(robot, args.model and args.model.format(robot=robot.name))
                 robots[run["robot"]] = (robot, demo_checker(robot), gaussians, make_kinematics(robot))
             robot, checker, gaussians, kinematics = robots[run["robot"]]
-            _, q_goal, camera, _ = demo_problem(robot, run["seed"], settings, checker)
+            settings = default_settings(robot=robot.name)
+            _, q_goal, cameras, _ = demo_problem(robot, run["seed"], settings, checker)
             q_end = final_pose(run)
             if q_end is None:
                 raise SystemExit(f"{path}: run {run['robot']} {run['seed']} has no final pose (rerun demo_rate.py)")
-            with MujocoRenderer(robot, width=camera.width, height=camera.height,
+            with MujocoRenderer(robot, width=cameras[0].width, height=cameras[0].height,
                                 supersample=settings.goal_supersample) as r:
-                image_goal = np.asarray(r.render(q_goal, camera, depth=False).rgb, np.float64)
-                image_end = np.asarray(r.render(q_end, camera, depth=False).rgb, np.float64)
+                image_goal, image_end = (np.stack([np.asarray(r.render(q, c, depth=False).rgb, np.float64)
+                                                   for c in cameras]) for q in (q_goal, q_end))
             # The goal without its obstacles: the model's loss at the goal is then its own error alone.
-            objective = visual_goal(gaussians, kinematics, camera, image_goal.astype(np.float32))
+            objective = visual_goal(gaussians, kinematics, cameras, image_goal.astype(np.float32))
             loss_goal, loss_end = (float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_end))
             rows.append(dict(robot=robot.name, seed=run["seed"], joint=joint,
                              off=float(abs(q_end[joint] - q_goal[joint])),
-                             images_mse=float(np.mean((image_goal - image_end) ** 2)),
+                             joint_errors=np.abs(q_end - q_goal).tolist(),
+                             images_mse=float(np.mean((image_goal - image_end) ** 2, axis=(1, 2, 3)).sum()),
                              loss_at_goal=loss_goal, loss_at_end=loss_end))
             print(rows[-1], flush=True)
-    meta = stamp({"results": args.results, "size": settings.goal_size, "model": args.model or "shipped",
-                  "goal_supersample": settings.goal_supersample})
-    md = ("# Half-turned joints: what MuJoCo's images and the model see\n\n" + markdown_stamp(meta)
-          + "\nFailed demo runs ending with one joint more than 2.5 rad off (the rest within 0.2 rad). "
-            "'Images differ': mean squared difference of MuJoCo's renders of the goal and of the final "
-            "pose (no obstacles). 'Model loss': the Gaussians (" + (args.model or "the shipped ones") + ") against MuJoCo's image of the goal without "
+    settings = default_settings()
+    meta = stamp({"results": args.results, "selection": "model-preferred" if args.model_preferred else "half-turns",
+                  "size": settings.goal_size, "model": args.model or "shipped",
+                  "goal_supersample": settings.goal_supersample,
+                  "views": {name: default_settings(robot=name).views for name in robots}})
+    which = ("Failed demo runs whose final pose the model scored below the true goal ('joint': the one most off). "
+             if args.model_preferred else
+             "Failed demo runs ending with one joint more than 2.5 rad off (the rest within 0.2 rad). ")
+    md = ("# " + ("Poses the model prefers to the goal" if args.model_preferred else "Half-turned joints")
+          + ": what MuJoCo's images and the model see\n\n" + markdown_stamp(meta) + "\n" + which
+          + "'Images differ': mean squared difference of MuJoCo's renders of the goal and of the final "
+            "pose (no obstacles; summed over the demo's views, as the loss is). 'Model loss': the Gaussians (" + (args.model or "the shipped ones") + ") against MuJoCo's image of the goal without "
             "obstacles (at the goal: the model's own error).\n\n"
           + markdown_table(["robot", "seed", "joint", "off (rad)", "images differ (MSE)", "model loss at the goal",
                             "at the final pose", "model prefers"],

@@ -123,7 +123,7 @@ def main(argv=None):
     path = os.path.join(args.out, f"refine_sweep_{device_name()}{args.tag}")
     rows = []
     for robot_name in args.robots.split(","):
-        robot = get_robot(robot_name)
+        robot, settings = get_robot(robot_name), default_settings(robot=robot_name)
         gaussians = load_model(robot, args.model and args.model.format(robot=robot_name))
         planner = demo_planner(robot, settings, gaussians)
         for seed in parse_seeds(args.seeds):

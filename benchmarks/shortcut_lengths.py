@@ -52,7 +52,7 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = p.parse_args(argv)
     first, last = (int(x) for x in args.seeds.split("-"))
-    robot, settings = get_robot(args.robot), default_settings()
+    robot, settings = get_robot(args.robot), default_settings(robot=args.robot)
     config = settings.config
     checker = demo_checker(robot)
     work = args.work or tempfile.mkdtemp(prefix="vrrt_shortcut_")

@@ -20,6 +20,7 @@ import numpy as np
 
 from vrrt_jax.api import Planner
 from vrrt_jax.bench.dataset import mujoco_path_collides, sample_goal_candidates
+from vrrt_jax.camera import look_at
 from vrrt_jax.collision import make_checker
 from vrrt_jax.outputs import write_plan_outputs
 from vrrt_jax.planning.refine import RefineConfig
@@ -41,6 +42,8 @@ class DemoSettings:
     goal_supersample: MuJoCo renders the goal with this many samples per pixel
     side, averaged, as a camera's pixels integrate (``MujocoRenderer``; 1: one
     sample at each pixel's centre, the staircase edges of a plain render).
+    views: goal images from this many cameras (``demo_cameras``: the robot's
+    default camera, then turned 90 degrees at a time about the vertical).
     """
 
     size: int
@@ -51,16 +54,31 @@ class DemoSettings:
     restarts: int = 0
     goal_distance: tuple[float, float] = (0.9, 1.1)
     goal_supersample: int = 4
+    views: int = 1
+
+    def __post_init__(self):
+        if isinstance(self.views, bool) or not isinstance(self.views, int) or not 1 <= self.views <= 4:
+            raise ValueError(f"DemoSettings.views: expected 1 to 4 cameras, got {self.views!r}")
 
     @property
     def goal_size(self) -> int:
         return self.refine_size or self.size
 
 
-def default_settings(size: int | None = None) -> DemoSettings:
+# Robots whose demo goal is seen by more than one camera. The Robotiq 2F-85 on ur5e_robotiq is
+# mirror-symmetric from the default camera about a wrist-3 roll near the start's: MuJoCo's images of
+# w3 = +a and -a differ by about 1e-5 (mean squared, 192²) where a side view sees 7e-4, and in some
+# goals the default view does not see the roll at all (BENCHMARKS.md, section 17).
+DEMO_VIEWS = {"ur5e_robotiq": 2}
+
+
+def default_settings(size: int | None = None, robot: str | None = None) -> DemoSettings:
+    """The demo's settings on this backend; ``robot`` (a name) picks its number of views (``DEMO_VIEWS``)."""
+    views = DEMO_VIEWS.get(robot, 1)
     on_gpu = jax.default_backend() != "cpu"
     if on_gpu:
-        return DemoSettings(size or 480, PlannerConfig(capacity=8192, batch_size=32), PlannerParams(max_iterations=600))
+        return DemoSettings(size or 480, PlannerConfig(capacity=8192, batch_size=32), PlannerParams(max_iterations=600),
+                            views=views)
     # On the CPU: search at 96^2 and polish on the goal at 192^2, where the shipped models' loss minimum
     # lies closer to the true pose (benchmarks/model_bias.py); a tree of 4096 nodes grown 16 per
     # iteration (full after 256 iterations), ended earlier once the best loss has improved by less
@@ -71,7 +89,21 @@ def default_settings(size: int | None = None) -> DemoSettings:
         PlannerConfig(capacity=4096, batch_size=16, frontier_size=100, rewire_neighbours=4, history_length=400),
         PlannerParams(max_iterations=256, stop_tolerance=0.01, patience=50),
         refine_size=2 * size if size <= 128 else None,
+        views=views,
     )
+
+
+def demo_cameras(robot, size: int, views: int = 1) -> list:
+    """``views`` cameras of ``size``² pixels: the robot's default camera, then that camera turned by
+    90 degrees at a time about the vertical through its target (same distance, height and field of view)."""
+    eye, target = np.asarray(robot.camera_eye, np.float64), np.asarray(robot.camera_target, np.float64)
+    cameras = [robot.camera(size)]
+    for i in range(1, views):
+        a = np.pi / 2 * i
+        turn = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        cameras.append(look_at(target + turn @ (eye - target), target, fovy_deg=robot.camera_fovy, width=size,
+                               height=size))
+    return cameras
 
 
 def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tries: int = 200,
@@ -92,15 +124,16 @@ def sample_goal(robot, scene, rng: np.random.Generator, distance=(0.9, 1.1), tri
 
 
 def demo_problem(robot, seed: int, settings: DemoSettings, checker):
-    """Seed ``seed``'s problem: (scene, goal configuration, camera, MuJoCo goal image at ``settings.goal_size``)."""
+    """Seed ``seed``'s problem: (scene, goal configuration, cameras [V], MuJoCo goal images [V, H, W, 3] at
+    ``settings.goal_size``)."""
     rng = np.random.default_rng(seed)
     scene = generate_scene(robot, seed, accept=start_free_test(checker, robot))
     q_goal = sample_goal(robot, scene, rng, settings.goal_distance, checker=checker)
-    camera = robot.camera(settings.goal_size)
+    cameras = demo_cameras(robot, settings.goal_size, settings.views)
     with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size,
                         supersample=settings.goal_supersample) as r:
-        goal_rgb = r.render(q_goal, camera, depth=False).rgb
-    return scene, q_goal, camera, goal_rgb
+        goal_rgb = np.stack([r.render(q_goal, camera, depth=False).rgb for camera in cameras])
+    return scene, q_goal, cameras, goal_rgb
 
 
 def demo_checker(robot):
@@ -112,9 +145,9 @@ def demo_checker(robot):
 def demo_planner(robot, settings: DemoSettings, gaussians=None) -> Planner:
     """The demo's ``Planner`` for ``robot`` with ``settings`` (its checker: ``demo_checker``) and
     ``gaussians`` (default: the shipped model)."""
-    return Planner(robot, gaussians, size=settings.size, config=settings.config, params=settings.params,
-                   checker=demo_checker(robot), refine_size=settings.refine_size, refine=settings.refine,
-                   restarts=settings.restarts)
+    return Planner(robot, gaussians, cameras=demo_cameras(robot, settings.size, settings.views),
+                   config=settings.config, params=settings.params, checker=demo_checker(robot),
+                   refine_size=settings.refine_size, refine=settings.refine, restarts=settings.restarts)
 
 
 def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_demo", size: int | None = None,
@@ -122,25 +155,27 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
              gaussians=None) -> dict:
     """Plan one demo problem and write its outputs to ``out_dir``; returns the summary.
 
-    settings: default ``default_settings(size)``. gaussians: the planner's model (``RobotGaussians``;
+    settings: default ``default_settings(size, robot_name)``. gaussians: the planner's model (``RobotGaussians``;
     default: the shipped one).
     """
     robot = get_robot(robot_name)
-    settings = default_settings(size) if settings is None else settings
+    settings = default_settings(size, robot_name) if settings is None else settings
     planner = demo_planner(robot, settings, gaussians)
     checker = planner.checker
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
     # while this one builds the scene, the goal and its image.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:
         compiling = pool.submit(planner.compile)
-        scene, q_goal, camera, goal_rgb = demo_problem(robot, seed, settings, checker)
+        scene, q_goal, cameras, goal_rgb = demo_problem(robot, seed, settings, checker)
         if progress:
             print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "
                   f"planning at {settings.size}x{settings.size}"
                   + (f", polishing at {settings.refine_size}x{settings.refine_size}" if settings.refine_size else "")
+                  + (f", {settings.views} views" if settings.views > 1 else "")
                   + f" on {jax.default_backend()}; compiling ...", file=sys.stderr, flush=True)
         compile_s = compiling.result()
     out = planner.plan(goal_rgb, scene=scene, seed=seed, true_goal=q_goal, progress=progress)
     out.compile_seconds += compile_s
-    return write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, plots=plots, true_goal=q_goal,
-                              frontier_size=settings.config.frontier_size, progress=progress)
+    return write_plan_outputs(out_dir, robot, scene, cameras[0], goal_rgb[0], out, plots=plots, true_goal=q_goal,
+                              frontier_size=settings.config.frontier_size, progress=progress,
+                              more_views=list(zip(cameras[1:], goal_rgb[1:])))
