@@ -172,6 +172,24 @@ def merge(paths: list[str], out_dir: str, tag: str = "") -> None:
     write(out_dir, meta, runs, files[0]["settings"]["size"], tag, device=device_name(files[0]["device"]))
 
 
+def look_alike_rows(runs: list[dict]) -> list[list]:
+    """Success with look-alike joint turns folded, for the robots that have any (table rows)."""
+    from vrrt_jax.metrics import SUCCESS_JOINT_ERROR, look_alike_joint_errors
+    from vrrt_jax.robots import get_robot
+
+    rows = []
+    for name, rs in by_robot(runs):
+        robot = get_robot(name)
+        if not robot.look_alike_turns:
+            continue
+        periods = robot.look_alike_periods
+        folded = sum(bool(r["path_collision_free"]) and float(np.mean(look_alike_joint_errors(
+            r["joint_errors"], np.zeros(robot.dof), periods))) < SUCCESS_JOINT_ERROR for r in rs)
+        turns = ", ".join(f"{j} {a:.2f} rad" for j, a in robot.look_alike_turns)
+        rows.append([name, turns, f"{sum(r['success'] for r in rs)} / {len(rs)}", f"{folded} / {len(rs)}"])
+    return rows
+
+
 def by_robot(runs: list[dict]) -> list[tuple[str, list[dict]]]:
     """(robot, its runs) in the order the robots first appear."""
     return [(name, [r for r in runs if r["robot"] == name]) for name in dict.fromkeys(r["robot"] for r in runs)]
@@ -191,6 +209,13 @@ def write(out_dir: str, meta: dict, runs: list[dict], size: int, tag: str = "", 
             "'Model prefers its answer': the image loss at the final pose is below the loss at the true goal.\n\n"
           + markdown_table(["robot", "success", "median error (rad)", "model prefers its answer",
                             "median wall time (s)", "worst (s)", "stop reasons"], rows))
+    look_alike = look_alike_rows(runs)
+    if look_alike:
+        md += ("\nUp to look-alike turns (`Robot.look_alike_turns`: a joint turn that leaves the robot looking the "
+               "same, such as the open 2F-85's half turn about wrist 3): the same runs with each such joint's "
+               "error folded by its turn (`metrics.look_alike_joint_errors`). Not the paper's measure; no image "
+               "can tell these poses apart.\n\n" + markdown_table(
+                   ["robot", "look-alike turns", "success (paper)", "success up to look-alike turns"], look_alike))
     restarted = [r for r in runs if r.get("attempts")]
     if restarted:
         rows = []

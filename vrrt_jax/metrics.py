@@ -30,6 +30,16 @@ def mean_joint_error(final_q, q_goal) -> float:
     return float(np.mean(np.abs(np.asarray(final_q, np.float64) - np.asarray(q_goal, np.float64))))
 
 
+def look_alike_joint_errors(final_q, q_goal, periods) -> np.ndarray:
+    """[..., d] absolute joint errors (rad), each folded by its joint's look-alike turn ``periods`` [d]
+    (``Robot.look_alike_periods``; 0: not folded): a joint off by a whole number of turns is not off."""
+    err = np.abs(np.asarray(final_q, np.float64) - np.asarray(q_goal, np.float64))
+    periods = np.broadcast_to(np.asarray(periods, np.float64), err.shape)
+    safe = np.where(periods > 0, periods, 1.0)
+    folded = np.mod(err, safe)
+    return np.where(periods > 0, np.minimum(folded, safe - folded), err)
+
+
 def is_success(path_free: bool, joint_error: float, threshold: float = SUCCESS_JOINT_ERROR) -> bool:
     """The paper's success: the path is collision-free and the mean joint error below ``threshold``."""
     return bool(path_free) and bool(joint_error < threshold)

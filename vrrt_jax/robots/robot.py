@@ -51,6 +51,10 @@ class Robot:
       build_spec: returns a fresh ``mujoco.MjSpec`` of the robot alone, with
         groups normalised, margins zero and all non-planning joints removed
         or kept at their ``qpos0``.
+      look_alike_turns: (joint name, angle in rad) pairs: turning that joint
+        by the angle leaves the robot looking the same from every camera (a
+        gripper's half-turn symmetry), so no image can tell the two apart
+        (``metrics.look_alike_joint_errors``).
     """
 
     name: str
@@ -63,6 +67,15 @@ class Robot:
     camera_fovy: float
     source: str
     build_spec: Callable[[], mujoco.MjSpec] = dataclasses.field(repr=False, compare=False)
+    look_alike_turns: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def look_alike_periods(self) -> np.ndarray:
+        """[d] each joint's look-alike turn (rad), 0 for none (``look_alike_turns``)."""
+        periods = np.zeros(self.dof)
+        for name, angle in self.look_alike_turns:
+            periods[self.joint_names.index(name)] = angle
+        return periods
 
     @property
     def dof(self) -> int:
