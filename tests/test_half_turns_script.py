@@ -30,3 +30,10 @@ def test_the_final_pose_is_the_recorded_one_or_the_chosen_trees():
     attempts = [{"final_q": [9.0, 9.0], "chosen": False}, {"final_q": q, "chosen": True}]
     np.testing.assert_array_equal(half_turns.final_pose(_run([0, 0], attempts=attempts)), q)
     assert half_turns.final_pose(_run([0, 0])) is None
+
+
+def test_model_preferred_runs_are_failures_the_model_scores_below_the_goal():
+    run = _run([0.0, 0.01, 0.9], final_loss=1.0e-4, goal_loss=2.0e-4)
+    assert half_turns.model_preferred(run) == 2  # the joint most off
+    assert half_turns.model_preferred(dict(run, final_loss=3.0e-4)) is None  # the search's failure
+    assert half_turns.model_preferred(dict(run, success=True)) is None
