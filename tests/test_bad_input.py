@@ -806,6 +806,9 @@ def test_cli_demo_scene_plot_errors(capsys, tmp_path, files):
         cli_error(capsys, tmp_path, ["demo", "--size", size, "--out", tmp_path / "d", "--quiet"],
                   r"--size must be in \[8, 4096\]")
     cli_error(capsys, tmp_path, ["demo", "--out", files["a_file"], "--quiet"], r"--out: .* is a file, not a folder")
+    for views in (0, 5, -1):
+        cli_error(capsys, tmp_path, ["demo", "--views", views, "--out", tmp_path / "d", "--quiet"],
+                  r"--views must be 1 to 4 cameras")
     cli_error(capsys, tmp_path, ["demo", "--robot", "ur5e", "--model", files["panda.npz"], "--out", tmp_path / "d",
                                  "--quiet"], r"checkpoint is for robot 'panda', not 'ur5e'")
     cli_error(capsys, tmp_path, ["demo", "--model", files["corrupt.npz"], "--out", tmp_path / "d", "--quiet"],

@@ -140,9 +140,9 @@ def test_plan_goal_views_masks_and_backgrounds(tmp_path):
     assert [v["mask"] for v in info] == [paths["mask", "a"], paths["mask", "b"]]
 
 
-def test_demo_plans_with_the_model_it_is_given(tmp_path, monkeypatch):
-    """``vrrt demo --model FILE`` hands that checkpoint's Gaussians to the demo's planner (the demo
-    itself is the benchmark ``demo_rate.py --model``; here its planner is only built)."""
+def test_demo_plans_with_the_model_and_cameras_it_is_given(tmp_path, monkeypatch):
+    """``vrrt demo --model FILE`` hands that checkpoint's Gaussians to the demo's planner, ``--views N``
+    gives it N cameras (the demo itself is the benchmark ``demo_rate.py``; here its planner is only built)."""
     from vrrt_jax import demo
     from vrrt_jax.models import load_shipped
     from vrrt_jax.render import checkpoint
@@ -157,6 +157,7 @@ def test_demo_plans_with_the_model_it_is_given(tmp_path, monkeypatch):
     def planner_only(robot_name, *, gaussians=None, settings=None, size=None, **kw):
         planner = demo.demo_planner(get_robot(robot_name), settings or demo.default_settings(size), gaussians)
         seen["means"] = np.asarray(planner.gaussians.means)
+        seen["views"] = len(planner.cameras)
         return {"out": kw["out_dir"]}
 
     monkeypatch.setattr(demo, "run_demo", planner_only)
@@ -165,6 +166,9 @@ def test_demo_plans_with_the_model_it_is_given(tmp_path, monkeypatch):
     np.testing.assert_allclose(seen["means"], np.asarray(shipped.means) + 0.01, atol=1e-6)
     assert main(["demo", "--out", str(tmp_path / "e"), "--quiet"]) == 0
     np.testing.assert_array_equal(seen["means"], np.asarray(shipped.means))
+    assert seen["views"] == 1
+    assert main(["demo", "--views", "3", "--out", str(tmp_path / "f"), "--quiet"]) == 0  # cameras on request
+    assert seen["views"] == 3
 
 
 def test_render_supersampled_is_the_renderers(tmp_path):

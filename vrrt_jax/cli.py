@@ -394,9 +394,14 @@ def cmd_demo(args) -> int:
     robot = get_robot(args.robot)
     if args.size is not None and not 8 <= args.size <= 4096:
         raise CliError(f"--size must be in [8, 4096], got {args.size}")
+    settings = None
+    if args.views is not None:
+        if not 1 <= args.views <= 4:
+            raise CliError(f"--views must be 1 to 4 cameras, got {args.views}")
+        settings = dataclasses.replace(demo.default_settings(args.size, robot.name), views=args.views)
     check_out_dir(args.out, plan=True)
     summary = demo.run_demo(args.robot, seed=args.seed, out_dir=args.out, size=args.size, progress=not args.quiet,
-                            gaussians=load_model(robot, args.model))
+                            gaussians=load_model(robot, args.model), settings=settings)
     report(args, summary)
     return 0
 
@@ -514,6 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=None, help="image size (default: 96 on CPU, 480 on GPU)")
     s.add_argument("--model", help="Gaussian checkpoint (.npz) to plan with; default: the shipped one")
+    s.add_argument("--views", type=int, help="goal cameras: the default one, then turned 90 degrees at a time "
+                   "(default: 2 for ur5e_robotiq, 1 for the others)")
     s.add_argument("--out", default="vrrt_demo", help="output folder")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--json", action="store_true")
