@@ -20,11 +20,15 @@ per=${CORES_PER:-2}
 keep=/tmp/vrrt-tune
 mkdir -p "$out" "$keep"
 # Tuning seeds only: the README reports seeds 0-19 (Panda, Fetch) and 0-9 (ur5e_robotiq, ur5e).
-# The ur5e_robotiq views first (issue 22), then Panda and Fetch round-robin (their seeds 40-59 ran here).
-slices=(${SLICES:-ur5e_robotiq:20-24:views2 ur5e_robotiq:25-29:views2 ur5e_robotiq:30-34:views2
-                   ur5e_robotiq:35-39:views2 ur5e_robotiq:20-24:views1 ur5e_robotiq:25-29:views1
-                   ur5e_robotiq:30-34:views1 ur5e_robotiq:35-39:views1
-                   panda:60-64 fetch:60-64 panda:65-69 fetch:65-69 panda:70-74 fetch:70-74 panda:75-79 fetch:75-79})
+# Owed after 2026-12-24 (the 2-core CPU ran one and two cameras on Panda 40-49, Fetch 40-59 and
+# ur5e_robotiq 20-29): the same comparison on more tuning seeds, paired, five seeds a slice.
+owed=()
+for first in 30 35; do owed+=("ur5e_robotiq:$first-$((first + 4)):views1" "ur5e_robotiq:$first-$((first + 4)):views2"); done
+for first in 50 55 60 65 70 75; do
+  owed+=("panda:$first-$((first + 4)):views1" "panda:$first-$((first + 4)):views2")
+  [ "$first" -ge 60 ] && owed+=("fetch:$first-$((first + 4)):views1" "fetch:$first-$((first + 4)):views2")
+done
+slices=(${SLICES:-${owed[@]}})
 declare -A variant_args=(
   [views1]="--views 1"  # one goal camera (the demo's default for every robot but ur5e_robotiq)
   [views2]="--views 2"  # the default camera and one turned 90 degrees (demo.demo_cameras)
