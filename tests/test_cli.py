@@ -155,7 +155,8 @@ def test_demo_plans_with_the_model_and_cameras_it_is_given(tmp_path, monkeypatch
     seen = {}
 
     def planner_only(robot_name, *, gaussians=None, settings=None, size=None, **kw):
-        planner = demo.demo_planner(get_robot(robot_name), settings or demo.default_settings(size), gaussians)
+        planner = demo.demo_planner(get_robot(robot_name), settings or demo.default_settings(size, robot_name),
+                                    gaussians)
         seen["means"] = np.asarray(planner.gaussians.means)
         seen["views"] = len(planner.cameras)
         return {"out": kw["out_dir"]}
@@ -166,7 +167,7 @@ def test_demo_plans_with_the_model_and_cameras_it_is_given(tmp_path, monkeypatch
     np.testing.assert_allclose(seen["means"], np.asarray(shipped.means) + 0.01, atol=1e-6)
     assert main(["demo", "--out", str(tmp_path / "e"), "--quiet"]) == 0
     np.testing.assert_array_equal(seen["means"], np.asarray(shipped.means))
-    assert seen["views"] == 1
+    assert seen["views"] == 2  # Panda's demo default
     assert main(["demo", "--views", "3", "--out", str(tmp_path / "f"), "--quiet"]) == 0  # cameras on request
     assert seen["views"] == 3
 
