@@ -54,7 +54,7 @@ def loss_at(robot, q_goal, q_final, settings, gaussians=None) -> tuple[float, fl
     size = settings.goal_size
     cams = demo_cameras(robot, size, settings.views)
     with MujocoRenderer(robot, width=size, height=size, supersample=settings.goal_supersample) as r:
-        goal = np.stack([r.render(np.asarray(q_goal), cam, depth=False).rgb for cam in cams])
+        goal = r.render_batch([np.asarray(q_goal)] * len(cams), cams, depth=False).rgb
     gaussians = load_model(robot) if gaussians is None else gaussians
     objective = visual_goal(gaussians, make_kinematics(robot), cams, goal)
     return tuple(float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_final))

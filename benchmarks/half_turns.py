@@ -83,8 +83,8 @@ def main(argv=None):
                 raise SystemExit(f"{path}: run {run['robot']} {run['seed']} has no final pose (rerun demo_rate.py)")
             with MujocoRenderer(robot, width=cameras[0].width, height=cameras[0].height,
                                 supersample=settings.goal_supersample) as r:
-                image_goal, image_end = (np.stack([np.asarray(r.render(q, c, depth=False).rgb, np.float64)
-                                                   for c in cameras]) for q in (q_goal, q_end))
+                image_goal, image_end = (r.render_batch([q] * len(cameras), cameras, depth=False).rgb.astype(np.float64)
+                                         for q in (q_goal, q_end))
             # The goal without its obstacles: the model's loss at the goal is then its own error alone.
             objective = visual_goal(gaussians, kinematics, cameras, image_goal.astype(np.float32))
             loss_goal, loss_end = (float(objective.value(jnp.asarray(q, jnp.float32))) for q in (q_goal, q_end))

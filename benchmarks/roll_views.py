@@ -41,7 +41,7 @@ def sweep_seed(robot, seed: int, joint: int, points: int, settings) -> dict:
     half = [v for v in (q_goal[joint] + np.pi, q_goal[joint] - np.pi) if robot.lower[joint] <= v <= robot.upper[joint]]
     with MujocoRenderer(robot, width=size, height=size, supersample=settings.goal_supersample) as r:
         def images(q):
-            return np.stack([np.asarray(r.render(q, c, depth=False).rgb, np.float64) for c in cams])
+            return r.render_batch([q] * len(cams), cams, depth=False).rgb.astype(np.float64)
 
         goal = images(q_goal)
 

@@ -136,7 +136,7 @@ def demo_problem(robot, seed: int, settings: DemoSettings, checker):
     cameras = demo_cameras(robot, settings.goal_size, settings.views)
     with MujocoRenderer(robot, scene, width=settings.goal_size, height=settings.goal_size,
                         supersample=settings.goal_supersample) as r:
-        goal_rgb = np.stack([r.render(q_goal, camera, depth=False).rgb for camera in cameras])
+        goal_rgb = r.render_batch([q_goal] * len(cameras), cameras, depth=False).rgb
     return scene, q_goal, cameras, goal_rgb
 
 
