@@ -136,6 +136,62 @@ def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int)
     return jnp.where(upper - lower > turn + 1e-3, around, spread)
 
 
+class _Sweep(NamedTuple):
+    """What ``_rescore_and_sweep`` returns (all []-shaped but ``q0``, ``q`` [d]).
+
+    pick: the candidate the sweep started from; first_loss: the first candidate's loss;
+    q0, loss0: that candidate and its loss; q, loss: the pose after the sweep and its loss.
+    """
+
+    pick: jax.Array
+    first_loss: jax.Array
+    q0: jax.Array
+    loss0: jax.Array
+    q: jax.Array
+    loss: jax.Array
+
+
+def _rescore_and_sweep(objective, lower: jax.Array, upper: jax.Array, candidates: jax.Array, usable: jax.Array,
+                       points: int, passes: int) -> _Sweep:
+    """Score ``candidates`` [K, d] (rows not ``usable`` [K] count as infinite), start at the lowest-loss
+    one (the first if none is finite), then sweep its joints (``sweep_joints``; ``points`` 0: no sweep).
+
+    Every round, the candidates' and each joint's, scores one batch of max(K, points) poses through one
+    ``objective.value`` in one ``lax.scan``: the render is traced and compiled once, which halves the
+    polish's program (a separate candidate batch, the start's loss and the sweep each held a copy).
+    """
+    K, d = candidates.shape
+    P = max(K, points)
+    rounds = jnp.concatenate([jnp.full((1,), -1, jnp.int32),  # -1: the candidates' round
+                              jnp.tile(jnp.arange(d - 1, -1, -1, dtype=jnp.int32), passes if points else 0)])
+    pad = P - K
+    candidate_rows = jnp.concatenate([candidates, jnp.broadcast_to(candidates[:1], (pad, d))])
+    candidate_ok = jnp.concatenate([usable, jnp.zeros((pad,), bool)])
+    sweep_ok = jnp.arange(P) < points
+
+    def one_round(carry, j):
+        q, loss, q0, loss0, pick, first = carry
+        first_round = j < 0
+        jj = jnp.maximum(j, 0)
+        # The values are centred on the pose as it is when the joint's turn comes (a wide-range joint).
+        values = sweep_values(lower[jj], upper[jj], q[jj], max(points, 1))
+        values = jnp.concatenate([values, jnp.broadcast_to(values[-1:], (P - values.shape[0],))])
+        rows = jnp.where(first_round, candidate_rows, jnp.broadcast_to(q, (P, d)).at[:, jj].set(values))
+        losses = jax.vmap(objective.value)(rows)
+        losses = jnp.where(jnp.where(first_round, candidate_ok, sweep_ok) & jnp.isfinite(losses), losses, jnp.inf)
+        i = jnp.argmin(losses)
+        better = first_round | (losses[i] < loss)  # the candidates' round takes its best, even if infinite
+        q, loss = jnp.where(better, rows[i], q), jnp.where(better, losses[i], loss)
+        q0, loss0 = jnp.where(first_round, q, q0), jnp.where(first_round, loss, loss0)
+        pick, first = jnp.where(first_round, i, pick), jnp.where(first_round, losses[0], first)
+        return (q, loss, q0, loss0, pick, first), None
+
+    inf = jnp.asarray(jnp.inf, jnp.float32)
+    init = (candidates[0], inf, candidates[0], inf, jnp.zeros((), jnp.int32), inf)
+    (q, loss, q0, loss0, pick, first), _ = jax.lax.scan(one_round, init, rounds)
+    return _Sweep(pick=pick.astype(jnp.int32), first_loss=first, q0=q0, loss0=loss0, q=q, loss=loss)
+
+
 def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int,
                  passes: int = 1) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Coordinate sweep: each joint in turn, the last first, moves to the lowest-loss of ``points``
@@ -143,25 +199,52 @@ def sweep_joints(objective, lower: jax.Array, upper: jax.Array, q0: jax.Array, p
 
     A gradient cannot turn a joint whose image changes little and repeats (a wrist roll, a symmetric
     tool) out of a pose that only looks alike; ``points`` renders per joint can. Returns (q [d], its
-    loss [], the loss at ``q0`` []); ``points`` and ``passes`` static; ``passes * d * points`` losses.
+    loss [], the loss at ``q0`` []); ``points`` and ``passes`` static; ``passes * d * points`` losses
+    (and ``points`` for the start's, in the same batch shape).
     """
-    d = q0.shape[0]
+    s = _rescore_and_sweep(objective, lower, upper, q0[None], jnp.ones((1,), bool), points, passes)
+    return s.q, s.loss, s.loss0
 
-    def one_joint(carry, j):
-        q, loss = carry
-        # The values are centred on the pose as it is when the joint's turn comes (a wide-range joint).
-        values = sweep_values(lower[j], upper[j], q[j], points)
-        candidates = jnp.broadcast_to(q, (points, d)).at[:, j].set(values)
-        losses = jax.vmap(objective.value)(candidates)
-        losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
-        i = jnp.argmin(losses)
-        better = losses[i] < loss
-        return (jnp.where(better, candidates[i], q), jnp.where(better, losses[i], loss)), None
 
-    loss0 = objective.value(q0)
-    joints = jnp.tile(jnp.arange(d - 1, -1, -1), passes)
-    (q, loss), _ = jax.lax.scan(one_joint, (q0, jnp.where(jnp.isfinite(loss0), loss0, jnp.inf)), joints)
-    return q, loss, loss0
+def _polish(config: RefineConfig, objective, validity, q0: jax.Array, swept: jax.Array | None) -> Polish:
+    """Adam from ``q0`` and, if ``swept`` (the sweep's pose) differs, from ``swept`` too: ``refine_goal``."""
+    def descend(start):
+        return descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), start,
+                               validity.lower, validity.upper, config.steps)
+
+    def free(a, b):  # one chunk (``segment_free``) unless a sweep may cross a joint's range
+        return long_segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution,
+                                 config.max_edge_chunks if config.sweep_points else 1)
+
+    if swept is None:
+        plain = descend(q0)
+        best_q, best_loss, best_free = plain.best_q, plain.best_loss, free(q0, plain.best_q)
+    else:
+        # Both descents in one loop (the second only when the sweep moved) and both segments in one
+        # vmapped check: the render's forward and backward, and the check, each appear once in the program.
+        tried = jnp.any(swept != q0)
+        starts = jnp.stack([q0, swept])
+        zero, zeros = jnp.zeros((2,), jnp.float32), jnp.zeros((2, q0.shape[0]), q0.dtype)
+        empty = descent.Descent(q=zeros, loss=zero, loss0=zero, best_q=zeros, best_loss=zero,
+                                losses=jnp.zeros((2, config.steps + 1), jnp.float32))
+        runs = jax.lax.fori_loop(
+            0, 1 + tried.astype(jnp.int32),
+            lambda i, acc: jax.tree.map(lambda a, x: a.at[i].set(x), acc, descend(starts[i])), empty)
+        plain, other = (jax.tree.map(lambda x, i=i: x[i], runs) for i in range(2))
+        other_q = jnp.where(tried, other.best_q, plain.best_q)
+        plain_free, other_free = jax.vmap(lambda b: free(q0, b))(jnp.stack([plain.best_q, other_q]))
+        # The sweep found a lower loss: polish there too. Only the segment to the polished pose must be
+        # free: a coarse sweep value may touch an obstacle that Adam's pose clears.
+        wins = tried & (other.best_loss < (1.0 - config.sweep_margin) * plain.best_loss) & other_free
+        best_q = jnp.where(wins, other_q, plain.best_q)
+        best_loss = jnp.where(wins, other.best_loss, plain.best_loss)
+        best_free = jnp.where(wins, other_free, plain_free)
+    loss0 = plain.loss0
+    finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
+    accepted = finite & (best_loss < loss0) & best_free
+    q_out = jnp.where(accepted, best_q, q0)
+    return Polish(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
+                  moved=jnp.max(jnp.abs(q_out - q0)))
 
 
 def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Polish:
@@ -174,31 +257,11 @@ def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Pol
     is accepted if it lowers the loss and the segment from ``q0`` to it is free. Pure and jit-able
     with ``config`` static.
     """
-    def descend(start):
-        return descent.descend(objective.value_and_grad, descent.adam(config.learning_rate), start,
-                               validity.lower, validity.upper, config.steps)
-
-    def free(a, b):  # one chunk (``segment_free``) unless a sweep may cross a joint's range
-        return long_segment_free(validity.node_free, a, b, config.n_edge_points, config.edge_resolution,
-                                 config.max_edge_chunks if config.sweep_points else 1)
-
-    plain = descend(q0)
-    loss0, best_q, best_loss = plain.loss0, plain.best_q, plain.best_loss
+    swept = None
     if config.sweep_points:
         swept, _, _ = sweep_joints(objective, validity.lower, validity.upper, q0, config.sweep_points,
                                    config.sweep_passes)
-        # The sweep found a lower loss: polish there too. Only the segment to the polished pose must be
-        # free: a coarse sweep value may touch an obstacle that Adam's pose clears.
-        tried = jnp.any(swept != q0)
-        other = jax.lax.cond(tried, lambda: descend(swept), lambda: plain)
-        wins = tried & (other.best_loss < (1.0 - config.sweep_margin) * best_loss) & free(q0, other.best_q)
-        best_q = jnp.where(wins, other.best_q, best_q)
-        best_loss = jnp.where(wins, other.best_loss, best_loss)
-    finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
-    accepted = finite & (best_loss < loss0) & free(q0, best_q)
-    q_out = jnp.where(accepted, best_q, q0)
-    return Polish(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
-                  moved=jnp.max(jnp.abs(q_out - q0)))
+    return _polish(config, objective, validity, q0, swept)
 
 
 def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[jax.Array, jax.Array, Polish]:
@@ -207,15 +270,17 @@ def polish_best(config: RefineConfig, objective, validity, tree: Tree) -> tuple[
     Returns (node [] int32, the search's best node's loss on ``objective``
     [], the chosen node's ``Refinement``). Nodes are ranked by the
     tree's own (search-size) loss; the ``config.candidates`` first (fewer if
-    the tree has fewer valid nodes) are rendered once on ``objective``.
+    the tree has fewer valid nodes) are rendered once on ``objective``, in the
+    same batches as the chosen node's sweep (``refine_goal``).
     """
     k = min(config.candidates, tree.capacity)
     search_loss = jnp.where(tree.valid, tree.loss, jnp.inf)
     neg_loss, idx = jax.lax.top_k(-search_loss, k)
-    fine = jax.vmap(objective.value)(tree.q[idx])
-    fine = jnp.where(jnp.isfinite(neg_loss) & jnp.isfinite(fine), fine, jnp.inf)
-    node = idx[jnp.argmin(fine)].astype(jnp.int32)  # idx[0], the search's best, if none is finite
-    return node, fine[0], refine_goal(config, objective, validity, tree.q[node])
+    s = _rescore_and_sweep(objective, validity.lower, validity.upper, tree.q[idx], jnp.isfinite(neg_loss),
+                           config.sweep_points, config.sweep_passes)
+    node = idx[s.pick].astype(jnp.int32)  # idx[0], the search's best, if none is finite
+    polish = _polish(config, objective, validity, s.q0, s.q if config.sweep_points else None)
+    return node, s.first_loss, polish
 
 
 def refine_plan(config: PlannerConfig, params: PlannerParams, refine: RefineConfig, result: PlanResult, objective,
