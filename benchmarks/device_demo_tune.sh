@@ -34,6 +34,8 @@ declare -A variant_args=(
   [views2]="--views 2"  # the default camera and one turned 90 degrees (demo.demo_cameras)
 )
 ncores=$(nproc)
+# The cores' layout (hyperthreads share a physical core: a 2-core slot may be one physical core).
+lscpu 2>/dev/null | grep -E '^(Model name|Thread|Core|Socket|NUMA node\(s\))' | sed 's/^/tune: /'
 t0=$SECONDS
 
 missing_seeds() {  # seeds of slice $2 ($1: robot) in no results file $3* yet, comma-separated

@@ -204,3 +204,23 @@ def test_search_size_plans_small_and_polishes_on_the_goal(plan_run, tmp_path):
     np.testing.assert_allclose(r["path"][-1], r["final_q"])
     assert r["path_collision_free"]
     assert "refinement" in result(plan_run.dir) and result(plan_run.dir)["refinement"] is None
+
+
+def test_a_missing_mp4_encoder_skips_the_mp4_with_a_warning(tmp_path, monkeypatch, capsys):
+    """The plan's other outputs do not depend on an optional video encoder (a GPU machine had none)."""
+    from vrrt_jax import outputs
+    from vrrt_jax.viz import animation
+
+    frames = np.zeros((3, 8, 8, 3), np.float32)
+
+    def no_encoder(tmp, data, fps):
+        raise ImportError("The `FFMPEG` plugin is not installed.")
+
+    monkeypatch.setattr(animation, "_has_pyav", lambda: False)
+    monkeypatch.setattr(animation, "_write_mp4_ffmpeg", no_encoder)
+    assert outputs.write_optional_mp4(str(tmp_path / "path.mp4"), frames) is None
+    assert "path.mp4 not written, no MP4 encoder" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+    monkeypatch.undo()
+    written = outputs.write_optional_mp4(str(tmp_path / "path.mp4"), frames)
+    assert written == str(tmp_path / "path.mp4") and (tmp_path / "path.mp4").stat().st_size > 0

@@ -17,7 +17,7 @@ from vrrt_jax.viz.plots import save_plan_arrays, write_plots
 
 def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: bool, true_goal=None, frontier_size=200,
                        progress: bool = False, more_views=(), views=None):
-    """result.json, path animation (GIF + MP4), final/overlay/strip images, plots.
+    """result.json, path animation (GIF + MP4, if an encoder is installed), final/overlay/strip images, plots.
 
     camera, goal_rgb: the (first) view, for the animation and the comparisons.
     more_views: further (camera, goal image) pairs: final_view<i>.png and overlay_view<i>.png each.
@@ -38,7 +38,9 @@ def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: b
         step("frames")
         files["animation_gif"] = write_animation(os.path.join(out_dir, "path.gif"), frames)
         step("path.gif")
-        files["animation_mp4"] = write_animation(os.path.join(out_dir, "path.mp4"), frames)
+        mp4 = write_optional_mp4(os.path.join(out_dir, "path.mp4"), frames)
+        if mp4 is not None:
+            files["animation_mp4"] = mp4
         step("path.mp4")
         files.update(write_comparison_images(out_dir, robot, scene, out.path, camera, goal_rgb))
         for i, (cam_i, goal_i) in enumerate(more_views, start=1):
@@ -59,6 +61,17 @@ def write_plan_outputs(out_dir, robot, scene, camera, goal_rgb, out, *, plots: b
         summary["views"] = views
     write_text_atomic(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def write_optional_mp4(path, frames) -> str | None:
+    """``write_animation`` to an MP4, or None with a warning on stderr when no H.264 encoder is installed
+    (neither PyAV nor imageio-ffmpeg: a machine with only the core packages); the GIF holds the same frames."""
+    try:
+        return write_animation(path, frames)
+    except ImportError as e:
+        print(f"warning: {os.path.basename(path)} not written, no MP4 encoder ({e}); the GIF has the same frames",
+              file=sys.stderr)
+        return None
 
 
 def write_view_images(out_dir, robot, scene, final_q, camera, goal_rgb, i: int) -> dict:
