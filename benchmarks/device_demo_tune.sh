@@ -11,7 +11,8 @@
 # markdown (the device returns at most 8 files); join them here with `demo_rate.py --merge`.
 # SLICES overrides the list ("robot:first-last[:variant] ..."; a variant is a name for extra demo_rate
 # arguments, below, and part of the results file's name); DEMO_ARGS is appended to every run (a CPU
-# smoke test: --set max_iterations=4).
+# smoke test: --set max_iterations=4). BENCH=refine_sweep runs benchmarks/refine_sweep.py instead of
+# demo_rate.py (polish variants on one search tree per seed; its variants: "moves2", below).
 set -uo pipefail
 out=${1:?output folder}
 budget=${TUNE_S:-540}
@@ -30,9 +31,16 @@ for first in 50 55 60 65 70 75; do
 done
 slices=(${SLICES:-${owed[@]}})
 declare -A variant_args=(
-  [views1]="--views 1"  # one goal camera (the demo's default for every robot but ur5e_robotiq)
+  [views1]="--views 1"  # one goal camera
   [views2]="--views 2"  # the default camera and one turned 90 degrees (demo.demo_cameras)
+  [moves2]="--views 2 --sweeps 32 --min-moves 0,0.25"  # refine_sweep: a second descent after any sweep move, or >0.25 rad
 )
+bench=${BENCH:-demo_rate}
+case $bench in
+  demo_rate) bench_args="--restarts 2" ;;
+  refine_sweep) bench_args="" ;;
+  *) echo "tune: unknown BENCH $bench"; exit 2 ;;
+esac
 ncores=$(nproc)
 # The cores' layout (hyperthreads share a physical core: a 2-core slot may be one physical core).
 lscpu 2>/dev/null | grep -E '^(Model name|Thread|Core|Socket|NUMA node\(s\))' | sed 's/^/tune: /'
@@ -43,7 +51,10 @@ missing_seeds() {  # seeds of slice $2 ($1: robot) in no results file $3* yet, c
 import glob, json, sys
 robot, seeds, stem = sys.argv[1:]
 a, b = (int(x) for x in seeds.split("-"))
-done = {r["seed"] for path in glob.glob(stem + "*.json") for r in json.load(open(path))["runs"] if r["robot"] == robot}
+done = set()
+for path in glob.glob(stem + "*.json"):
+    f = json.load(open(path))
+    done |= {r["seed"] for r in f.get("runs", f.get("rows", [])) if r["robot"] == robot}
 print(",".join(str(s) for s in range(a, b + 1) if s not in done))
 EOF
 }
@@ -58,12 +69,12 @@ for slice in "${slices[@]}"; do
     [ -n "$extra" ] || { echo "tune: unknown variant $variant in $slice"; continue; }
   fi
   tag="_tune_${robot}_${seeds}${variant:+_$variant}"
-  todo=$(missing_seeds "$robot" "$seeds" "$keep/demo_rate_cpu${tag}")
+  todo=$(missing_seeds "$robot" "$seeds" "$keep/${bench}_cpu${tag}")
   if [ -z "$todo" ]; then
     echo "tune: $slice done"; continue
   fi
   # a slice cut off by an earlier call goes on in a file of its own: _part2, _part3, ...
-  n=$(ls "$keep"/demo_rate_cpu"${tag}"*.json 2>/dev/null | wc -l)
+  n=$(ls "$keep"/"${bench}"_cpu"${tag}"*.json 2>/dev/null | wc -l)
   suffix=""
   [ "$n" -gt 0 ] && suffix=_part$((n + 1))
   if [ $(( budget - (SECONDS - t0) )) -lt 120 ]; then
@@ -82,12 +93,12 @@ for slice in "${slices[@]}"; do
   left=$(( budget - (SECONDS - t0) ))
   echo "tune: $slice seeds $todo on cores $cores ($left s left)"
   # shellcheck disable=SC2086
-  JAX_PLATFORMS=cpu timeout "$left" taskset -c "$cores" python benchmarks/demo_rate.py --robots "$robot" \
-    --seeds "$todo" --restarts 2 --out "$keep" --tag "${tag}${suffix}" $extra ${DEMO_ARGS:-} \
+  JAX_PLATFORMS=cpu timeout "$left" taskset -c "$cores" python "benchmarks/$bench.py" --robots "$robot" \
+    --seeds "$todo" $bench_args --out "$keep" --tag "${tag}${suffix}" $extra ${DEMO_ARGS:-} \
     > "$keep/log${tag}${suffix}.txt" 2>&1 &
   slot_pid[$slot]=$!
 done
 wait
-for f in "$keep"/log_*.txt; do [ -f "$f" ] && { echo "== $f"; grep -E "seed [0-9]+:|Error|error:" "$f" | tail -n 8; }; done
-tar -C "$keep" -czf "$out/tune.tar.gz" $(cd "$keep" && ls demo_rate_cpu_tune_* log_* 2>/dev/null)
+for f in "$keep"/log_*.txt; do [ -f "$f" ] && { echo "== $f"; grep -E "seed [0-9]+|Error|error:" "$f" | tail -n 12; }; done
+tar -C "$keep" -czf "$out/tune.tar.gz" $(cd "$keep" && ls "${bench}"_cpu_tune_* log_* 2>/dev/null)
 echo "tune: $((SECONDS - t0)) s"

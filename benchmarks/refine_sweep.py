@@ -2,13 +2,14 @@
 of ``RefineConfig`` applied to its tree.
 
     python benchmarks/refine_sweep.py [--robots panda,fetch] [--seeds 20-29] [--sweeps 0,16,32]
-        [--margins 0.05,0.02] [--tag _x]
+        [--margins 0.05,0.02] [--min-moves 0,0.25] [--views 2] [--tag _x]
 
 Each seed's problem is ``vrrt demo``'s (scene, goal, MuJoCo goal image at 192², the search at
 96² with the demo's settings; ``vrrt_jax.demo``). The search runs once; then each variant polishes
 its tree (``Planner.refine_result``): ``--sweeps`` lists ``RefineConfig.sweep_points`` values (0: the
 demo's polish without the sweep), ``--passes`` the sweep's passes, ``--margins`` its
-``sweep_margin`` values; ``--model`` plans with another checkpoint. Paired on the same trees, the variants
+``sweep_margin`` values, ``--min-moves`` its ``sweep_min_move`` values; ``--views`` sets the goal
+cameras; ``--model`` plans with another checkpoint. Paired on the same trees, the variants
 differ only by the polish. Records per seed and variant: success (collision-free path within
 0.05 rad mean joint error), the error per joint, the full-size losses at the final pose and at the
 true goal, and the polish's seconds. Writes ``benchmarks/diagnostics/refine_sweep_<device><tag>.json``
@@ -31,9 +32,10 @@ from vrrt_jax.planning.refine import RefineConfig
 from vrrt_jax.models import load_model
 
 
-def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None = None) -> list[tuple[str, RefineConfig]]:
+def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None = None,
+             min_moves: str | None = None) -> list[tuple[str, RefineConfig]]:
     """The polish variants of ``base``: one per ``sweeps`` value (0: no sweep) and, for a sweep, per
-    ``margins`` value."""
+    ``margins`` value and per ``min_moves`` value (``RefineConfig.sweep_min_move``)."""
     out = []
     for text in sweeps.split(","):
         points = int(text)
@@ -41,9 +43,11 @@ def variants(base: RefineConfig, sweeps: str, passes: int, margins: str | None =
             out.append(("polish", dataclasses.replace(base, sweep_points=0, sweep_passes=1)))
             continue
         for margin in ([base.sweep_margin] if margins is None else [float(m) for m in margins.split(",")]):
-            name = f"sweep{points}" + (f"x{passes}" if passes > 1 else "") + ("" if margins is None else f"_m{margin:g}")
-            out.append((name, dataclasses.replace(base, sweep_points=points, sweep_passes=passes,
-                                                  sweep_margin=margin)))
+            for move in ([base.sweep_min_move] if min_moves is None else [float(m) for m in min_moves.split(",")]):
+                name = (f"sweep{points}" + (f"x{passes}" if passes > 1 else "")
+                        + ("" if margins is None else f"_m{margin:g}") + ("" if min_moves is None else f"_move{move:g}"))
+                out.append((name, dataclasses.replace(base, sweep_points=points, sweep_passes=passes,
+                                                      sweep_margin=margin, sweep_min_move=move)))
     return out
 
 
@@ -64,10 +68,12 @@ def run_seed(robot, seed: int, planner, settings, cases) -> list[dict]:
                          mean_joint_error=float(out.mean_joint_error), joint_errors=[float(e) for e in errors],
                          path_collision_free=bool(out.path_collision_free), final_loss=float(report["loss"]),
                          goal_loss=goal_loss, accepted=report["accepted"], moved=report["moved"],
+                         swept_move=report["swept_move"], descents=report["descents"],
                          polish_seconds=report["seconds"], search_seconds=search_s,
                          iterations=out.iterations, settings=dataclasses.asdict(refine)))
         print(f"{robot.name} seed {seed} {name}: error {out.mean_joint_error:.3f} rad "
-              f"({'yes' if out.success else 'no'}), polish {report['seconds']:.1f} s", flush=True)
+              f"({'yes' if out.success else 'no'}), polish {report['seconds']:.1f} s, sweep moved "
+              f"{report['swept_move']:.3f} rad, {report['descents']} descents", flush=True)
     return rows
 
 
@@ -110,6 +116,8 @@ def main(argv=None):
     p.add_argument("--sweeps", default="0,16,32")
     p.add_argument("--passes", type=int, default=1)
     p.add_argument("--margins", help="RefineConfig.sweep_margin values of the sweeps (default: the demo's)")
+    p.add_argument("--min-moves", help="RefineConfig.sweep_min_move values of the sweeps (default: the demo's)")
+    p.add_argument("--views", type=int, help="goal cameras (default: the demo's for each robot, demo.DEMO_VIEWS)")
     p.add_argument("--model", help="Gaussian checkpoint to plan with instead of the shipped one ('{robot}': the robot's name)")
     p.add_argument("--tag", default="")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "diagnostics"))
@@ -117,13 +125,16 @@ def main(argv=None):
     settings = default_settings()
     if settings.refine_size is None:
         p.error("the demo polishes only on a CPU (refine_size); run this on one")
-    cases = variants(settings.refine, args.sweeps, args.passes, args.margins)
+    cases = variants(settings.refine, args.sweeps, args.passes, args.margins, args.min_moves)
     meta = stamp(dict(robots=args.robots, seeds=args.seeds, size=settings.size, refine_size=settings.refine_size,
-                      variants={n: dataclasses.asdict(c) for n, c in cases}, model=args.model or "shipped"))
+                      variants={n: dataclasses.asdict(c) for n, c in cases}, model=args.model or "shipped",
+                      views=args.views or "the demo's"))
     path = os.path.join(args.out, f"refine_sweep_{device_name()}{args.tag}")
     rows = []
     for robot_name in args.robots.split(","):
         robot, settings = get_robot(robot_name), default_settings(robot=robot_name)
+        if args.views is not None:
+            settings = dataclasses.replace(settings, views=args.views)
         gaussians = load_model(robot, args.model and args.model.format(robot=robot_name))
         planner = demo_planner(robot, settings, gaussians)
         for seed in parse_seeds(args.seeds):

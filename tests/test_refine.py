@@ -239,7 +239,8 @@ def test_the_sweep_leaves_a_minimum_that_adam_cannot():
     assert abs(float(plain.q[3] - _ROLL_GOAL[3])) > 1.0  # Adam stays in the start's basin
     swept = jax.jit(refine_goal, static_argnums=0)(dataclasses.replace(config, sweep_points=17), objective,
                                                    free_space(), _ROLL_START)
-    assert bool(swept.accepted)
+    assert bool(swept.accepted) and int(swept.descents) == 2  # the sweep moved joint 3 by about pi / 2
+    assert float(swept.swept_move) > 1.0
     np.testing.assert_allclose(swept.q, _ROLL_GOAL, atol=0.02)
     assert float(swept.loss_before) == pytest.approx(float(objective.value(_ROLL_START)))
     assert float(swept.loss) < float(plain.loss)
@@ -325,6 +326,26 @@ def test_planner_compile_leaves_nothing_for_plan_to_compile():
     assert out.refinement is not None and out.path_collision_free
 
 
+def test_a_background_compile_builds_the_polish_once_while_plan_searches():
+    """``compile(background=True)`` returns with the polish still compiling; ``plan`` waits for that
+    build after its search instead of lowering the polish again."""
+    from visual_fixtures import SIZE, tiny_planner
+    from vrrt_jax.api import Planner
+
+    robot, rg, small = tiny_planner()
+    planner = Planner(robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
+                      refine_size=2 * SIZE, refine=RefineConfig(steps=9))  # a polish no other test compiles
+    goal = np.random.default_rng(1).uniform(0, 1, (2 * SIZE, 2 * SIZE, 3)).astype(np.float32)
+    with lowerings() as lowered:
+        planner.compile(background=True)
+        out = planner.plan(goal, seed=2)
+        again = planner.plan(goal, seed=2)
+    assert lowered.count("jit(_refine_plan)") == 1, lowered
+    assert not planner._pending
+    assert out.refinement is not None and again.compile_seconds == 0.0
+    np.testing.assert_array_equal(out.final_q, again.final_q)
+
+
 def test_planner_refines_on_the_full_size_goal():
     """Search at 16², polish at 32² against a goal the same Gaussians rendered at 32²."""
     from visual_fixtures import SIZE, tiny_planner
@@ -362,3 +383,23 @@ def test_planner_refines_on_the_full_size_goal():
     assert out.path_length == pytest.approx(steps, rel=1e-4)
     with pytest.raises(PlanningError, match="refine_size"):
         Planner(robot, rg, size=SIZE, config=small.config, checker=small.checker, refine_size=SIZE + 5)
+
+
+def test_a_sweep_that_only_nudges_the_pose_is_not_polished_again():
+    """A quadratic bowl: the sweep's grid moves a joint by less than ``sweep_min_move`` (same basin),
+    so one descent runs and the polish is the plain one; with a zero threshold both descents run and
+    end at the same minimum."""
+    goal = jnp.asarray([0.3, -0.2, 0.1, 0.05], jnp.float32)
+    q0 = goal + jnp.asarray([0.06, -0.05, 0.04, 0.03], jnp.float32)
+    config = RefineConfig(steps=60, learning_rate=5e-3, sweep_points=33)
+    run = jax.jit(refine_goal, static_argnums=0)
+    nudged = run(config, ConfigurationGoal(goal), free_space(), q0)
+    plain = run(dataclasses.replace(config, sweep_points=0), ConfigurationGoal(goal), free_space(), q0)
+    assert 0.0 < float(nudged.swept_move) <= config.sweep_min_move and int(nudged.descents) == 1
+    assert int(plain.descents) == 1 and float(plain.swept_move) == 0.0
+    np.testing.assert_array_equal(nudged.q, plain.q)
+    both = run(dataclasses.replace(config, sweep_min_move=0.0), ConfigurationGoal(goal), free_space(), q0)
+    assert int(both.descents) == 2
+    np.testing.assert_allclose(both.q, plain.q, atol=5e-3)
+    with pytest.raises(ValueError):
+        RefineConfig(sweep_min_move=-0.1)

@@ -100,7 +100,9 @@ class PlanOutput:
       the search's own best (``search_best_node``, its full-size loss
       ``search_best_loss``), whether the polish at the
       goal's size was accepted, the full-size loss before and after, the
-      largest joint change (rad), its seconds (a re-extracted path's
+      largest joint change (rad), the sweep's largest joint move
+      (``swept_move``, rad) and the Adam runs (``descents``: 2 when the
+      swept pose was polished too), its seconds (a re-extracted path's
       compilation included when ``node`` differs); its pose is then the
       path's last point and ``final_q``.
     result: the full ``PlanResult`` (tree and history, on the host).
@@ -183,8 +185,11 @@ class Planner:
         self.raster = raster or planning_raster(max(self.size))
         self.kinematics = make_kinematics(robot)
         self.checker = make_checker(robot, n_slots=n_slots) if checker is None else checker
-        # Compiled programs by (name, static arguments, argument structure, shapes and dtypes).
+        # Compiled programs by (name, static arguments, argument structure, shapes and dtypes), and the
+        # programs being built in the background (the polish's, while the search runs), by the same keys.
         self._programs: dict[tuple, Any] = {}
+        self._pending: dict[tuple, concurrent.futures.Future] = {}
+        self._background: concurrent.futures.ThreadPoolExecutor | None = None
         if progress_every is None:
             progress_every = 1 if jax.default_backend() == "cpu" else 10
         if int(progress_every) < 1:
@@ -267,20 +272,31 @@ class Planner:
         """The static arguments of program ``name`` of ``_PROGRAMS`` (they come before the others)."""
         return (self.config, self.refine) if name == "refine" else () if name == "path_free" else (self.config,)
 
+    def _program_key(self, name: str, args: tuple) -> tuple:
+        leaves, treedef = jax.tree.flatten(args)
+        return name, self.static_args(name), treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
+
     def _program(self, name: str, args: tuple, pool=None, jobs=None):
-        """Program ``name`` for ``args``, and its output shapes: from this Planner, else from the
-        program store (``program_store``, when on), else traced here and compiled (on ``pool`` when
-        given, the job appended to ``jobs``; the program is in ``self._programs`` once it is done)
-        and stored.
+        """Program ``name`` for ``args``, and its output shapes: from this Planner (waiting for it if it
+        is being built in the background), else from the program store (``program_store``, when on),
+        else traced here and compiled (on ``pool`` when given, the job appended to ``jobs``; the
+        program is in ``self._programs`` once it is done) and stored.
 
         Returns (program key, the program or None while compiling, output shapes, whether it was new).
         """
-        static = self.static_args(name)
-        leaves, treedef = jax.tree.flatten(args)
-        program_key = (name, static, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
+        program_key = self._program_key(name, args)
         compiled = self._programs.get(program_key)
+        if compiled is None and program_key in self._pending:
+            self._pending.pop(program_key).result()  # (re-raises what went wrong there)
+            compiled = self._programs[program_key]
+            return program_key, compiled, compiled.out_info, True
         if compiled is not None:
             return program_key, compiled, compiled.out_info, False
+        return self._build(program_key, name, args, pool, jobs)
+
+    def _build(self, program_key: tuple, name: str, args: tuple, pool=None, jobs=None):
+        """``_program``'s second half: the program from the store, else traced and compiled."""
+        static = program_key[1]
         stored = program_store.key(name, static, args)  # None while the store is off
         compiled = program_store.load(stored, args)
         if compiled is not None:
@@ -299,7 +315,8 @@ class Planner:
         return program_key, None, lowered.out_info, True
 
     def _compile(self, params: PlannerParams, problem: Problem, key, fine=None) -> tuple[dict, float]:
-        """The plan's programs (and, given ``fine``, the polish's), compiled if new; and the wall seconds.
+        """The plan's programs, compiled if new, and the wall seconds; given ``fine``, the polish's program
+        is built on a background thread (``refine_result`` waits for it).
 
         Programs not yet in this Planner are traced here in turn and compiled
         on worker threads as the next one is traced (XLA compiles a program on
@@ -326,10 +343,19 @@ class Planner:
             out = get("finish", params, state, problem.validity)
             get("path_free", self.checker, out.path, problem.validity.boxes,
                 jax.ShapeDtypeStruct((), jnp.int32, sharding=where))
-            if fine is not None:
-                get("refine", params, out, fine, problem.validity, key)
             for job in jobs:
                 job.result()
+        if fine is not None:
+            # The polish runs after the search: it is traced and compiled on a background thread while the
+            # search runs (on the CPU the search keeps about one of two cores busy), and ``refine_result``
+            # waits for it.
+            args = (params, out, fine, problem.validity, key)
+            k = self._program_key("refine", args)
+            if k not in self._programs and k not in self._pending:
+                if self._background is None:
+                    self._background = concurrent.futures.ThreadPoolExecutor(
+                        max_workers=1, thread_name_prefix="vrrt-background-compile")
+                self._pending[k] = self._background.submit(self._build, k, "refine", args)
         return {name: self._programs[k] for name, k in keys.items()}, (time.perf_counter() - t0 if new else 0.0)
 
     def plan(self, goal_rgb, *, q_start=None, scene: Scene | None = None, seed: int = 0, background=(1.0, 1.0, 1.0),
@@ -390,8 +416,11 @@ class Planner:
         problem = self.problem(goal_rgb, q_start=q_start, scene=scene, background=background, mask=mask, hint=hint)
         return problem, fine
 
-    def compile(self, *, params: PlannerParams | None = None) -> float:
+    def compile(self, *, params: PlannerParams | None = None, background: bool = False) -> float:
         """Compile what ``plan`` runs, on placeholder inputs of this Planner's shapes; returns the seconds.
+
+        background: return once the search's programs are built and leave the polish's compiling on a
+        background thread (``plan`` waits for it after the search, which it then overlaps).
 
         The compilation can then overlap other work (``vrrt demo`` builds its
         scene and goal image meanwhile, on another thread), and a later
@@ -404,7 +433,14 @@ class Planner:
         goal = np.ones(shape if len(cams) == 1 else (len(cams), *shape), np.float32)
         problem, fine = self._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
         params = self.params if params is None else params
-        return self._compile(params.as_arrays(), problem, jax.random.key(0), fine)[1]
+        t0 = time.perf_counter()
+        _, seconds = self._compile(params.as_arrays(), problem, jax.random.key(0), fine)
+        if not background and self._pending:
+            for job in list(self._pending.values()):
+                job.result()
+            self._pending.clear()
+            seconds = time.perf_counter() - t0
+        return seconds
 
     def refine_result(self, result: PlanResult, fine, problem: Problem, *, seed: int = 0,
                       params: PlannerParams | None = None, attempt: int = 0) -> tuple[dict, PlanResult, float]:
@@ -424,7 +460,7 @@ class Planner:
         report = dict(accepted=bool(ref.accepted), size=self.refine_cameras[0].height, node=int(ref.node),
                       search_best_node=int(ref.search_best_node), search_best_loss=float(ref.search_best_loss),
                       loss_before=float(ref.loss_before), loss=float(ref.loss), moved=float(ref.moved),
-                      seconds=seconds)
+                      swept_move=float(ref.swept_move), descents=int(ref.descents), seconds=seconds)
         return report, result, compile_s
 
     def output(self, result: PlanResult, problem: Problem, seconds: float, compile_s: float, true_goal=None,

@@ -167,9 +167,10 @@ def run_demo(robot_name: str = "panda", *, seed: int = 0, out_dir: str = "vrrt_d
     planner = demo_planner(robot, settings, gaussians)
     checker = planner.checker
     # The planner's programs compile on another thread (XLA there, tracing between the GIL's turns)
-    # while this one builds the scene, the goal and its image.
+    # while this one builds the scene, the goal and its image; the polish's goes on compiling while the
+    # search runs (``Planner.compile(background=True)``).
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrrt-demo-compile") as pool:
-        compiling = pool.submit(planner.compile)
+        compiling = pool.submit(planner.compile, background=True)
         scene, q_goal, cameras, goal_rgb = demo_problem(robot, seed, settings, checker)
         if progress:
             print(f"{robot.name}: goal {np.linalg.norm(q_goal - robot.q_start):.2f} rad away, "

@@ -54,7 +54,12 @@ class RefineConfig:
     coordinate sweep (``sweep_joints``; static; 0: no sweep); sweep_passes:
     its passes over the joints (static); sweep_margin: how much lower (a
     fraction) the polished swept pose's loss must be than the plain
-    polish's to replace it.
+    polish's to replace it; sweep_min_move: the swept pose is polished too
+    only if it moved some joint farther than this (rad): a nudge to the next
+    value of the sweep's grid (2-20 % of a joint's range apart) stays in the
+    basin that the plain polish descends, and Adam from it ends at the same
+    pose (on the demo's tuning seeds: ``benchmarks/BENCHMARKS.md``, section 18),
+    at the cost of a second descent, most of the polish's time.
 
     300 steps at 2e-3: fewer left demo polishes still descending short of the
     goal, and a larger rate did worse (``benchmarks/BENCHMARKS.md``, section 12).
@@ -69,13 +74,15 @@ class RefineConfig:
     sweep_points: int = 32
     sweep_passes: int = 1
     sweep_margin: float = 0.01
+    sweep_min_move: float = 0.25
 
     def __post_init__(self):
         if self.steps < 1 or self.candidates < 1 or not self.learning_rate > 0 or not self.edge_resolution > 0:
             raise ValueError(f"RefineConfig needs steps >= 1, candidates >= 1 and positive rates, got {self}")
-        if self.sweep_points < 0 or self.sweep_passes < 1 or self.sweep_points == 1 or not 0 <= self.sweep_margin < 1:
-            raise ValueError(f"RefineConfig needs sweep_points 0 (off) or >= 2, sweep_passes >= 1 and "
-                             f"0 <= sweep_margin < 1, got {self}")
+        if (self.sweep_points < 0 or self.sweep_passes < 1 or self.sweep_points == 1 or not 0 <= self.sweep_margin < 1
+                or not self.sweep_min_move >= 0):
+            raise ValueError(f"RefineConfig needs sweep_points 0 (off) or >= 2, sweep_passes >= 1, "
+                             f"0 <= sweep_margin < 1 and sweep_min_move >= 0, got {self}")
 
     @property
     def n_edge_points(self) -> int:
@@ -90,13 +97,17 @@ class RefineConfig:
 
 class Polish(NamedTuple):
     """q: [d] the refined pose (the input if not accepted); loss_before, loss: [] full-size
-    losses at the input and at ``q``; accepted: [] bool; moved: [] max per-joint change (rad)."""
+    losses at the input and at ``q``; accepted: [] bool; moved: [] max per-joint change (rad);
+    swept_move: [] the sweep's largest joint move (rad; 0 without a sweep); descents: [] int32,
+    Adam runs (2 when the swept pose was polished too)."""
 
     q: jax.Array
     loss_before: jax.Array
     loss: jax.Array
     accepted: jax.Array
     moved: jax.Array
+    swept_move: jax.Array
+    descents: jax.Array
 
 
 class Refinement(NamedTuple):
@@ -106,7 +117,8 @@ class Refinement(NamedTuple):
     search_best_loss: its loss on the full-size goal; loss_before: the
     polished node's full-size loss; loss: the final pose's (``loss_before``
     if not accepted); accepted: the polished pose was appended to the path;
-    moved: its largest per-joint change (rad; 0 if not accepted).
+    moved: its largest per-joint change (rad; 0 if not accepted);
+    swept_move, descents: the sweep's largest joint move and the Adam runs (``Polish``).
     """
 
     node: jax.Array
@@ -116,6 +128,8 @@ class Refinement(NamedTuple):
     loss: jax.Array
     accepted: jax.Array
     moved: jax.Array
+    swept_move: jax.Array
+    descents: jax.Array
 
 
 def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int) -> jax.Array:
@@ -219,16 +233,19 @@ def _polish(config: RefineConfig, objective, validity, q0: jax.Array, swept: jax
     if swept is None:
         plain = descend(q0)
         best_q, best_loss, best_free = plain.best_q, plain.best_loss, free(q0, plain.best_q)
+        swept_move, descents = jnp.zeros((), jnp.float32), jnp.ones((), jnp.int32)
     else:
-        # Both descents in one loop (the second only when the sweep moved) and both segments in one
-        # vmapped check: the render's forward and backward, and the check, each appear once in the program.
-        tried = jnp.any(swept != q0)
+        # Both descents in one loop (the second only when the sweep left the basin) and both segments in
+        # one vmapped check: the render's forward and backward, and the check, each appear once in the program.
+        swept_move = jnp.max(jnp.abs(swept - q0))
+        tried = swept_move > config.sweep_min_move
+        descents = 1 + tried.astype(jnp.int32)
         starts = jnp.stack([q0, swept])
         zero, zeros = jnp.zeros((2,), jnp.float32), jnp.zeros((2, q0.shape[0]), q0.dtype)
         empty = descent.Descent(q=zeros, loss=zero, loss0=zero, best_q=zeros, best_loss=zero,
                                 losses=jnp.zeros((2, config.steps + 1), jnp.float32))
         runs = jax.lax.fori_loop(
-            0, 1 + tried.astype(jnp.int32),
+            0, descents,
             lambda i, acc: jax.tree.map(lambda a, x: a.at[i].set(x), acc, descend(starts[i])), empty)
         plain, other = (jax.tree.map(lambda x, i=i: x[i], runs) for i in range(2))
         other_q = jnp.where(tried, other.best_q, plain.best_q)
@@ -244,14 +261,14 @@ def _polish(config: RefineConfig, objective, validity, q0: jax.Array, swept: jax
     accepted = finite & (best_loss < loss0) & best_free
     q_out = jnp.where(accepted, best_q, q0)
     return Polish(q=q_out, loss_before=loss0, loss=jnp.where(accepted, best_loss, loss0), accepted=accepted,
-                  moved=jnp.max(jnp.abs(q_out - q0)))
+                  moved=jnp.max(jnp.abs(q_out - q0)), swept_move=swept_move, descents=descents)
 
 
 def refine_goal(config: RefineConfig, objective, validity, q0: jax.Array) -> Polish:
     """Polish ``q0`` [d] on ``objective`` (a ``VisualGoal``) inside ``validity``'s limits.
 
     Adam from ``q0``; with ``config.sweep_points``, also Adam from the coordinate sweep's pose
-    (``sweep_joints``), which wins only if its loss ends ``config.sweep_margin`` below the plain
+    (``sweep_joints``) if it moved a joint more than ``config.sweep_min_move``, which wins only if its loss ends ``config.sweep_margin`` below the plain
     polish's and the segment to it is free: a pose across a joint's range that looks only
     about as alike (a symmetric gripper half a turn round) leaves the one the search found. The result
     is accepted if it lowers the loss and the segment from ``q0`` to it is free. Pure and jit-able
@@ -310,5 +327,6 @@ def refine_plan(config: PlannerConfig, params: PlannerParams, refine: RefineConf
                               final_loss=result.tree.loss[node], best_node=node)
     report = Refinement(node=node, search_best_node=result.best_node, search_best_loss=searched_loss,
                         loss_before=polish.loss_before, loss=jnp.where(accepted, polish.loss, polish.loss_before),
-                        accepted=accepted, moved=jnp.where(accepted, polish.moved, 0.0))
+                        accepted=accepted, moved=jnp.where(accepted, polish.moved, 0.0),
+                        swept_move=polish.swept_move, descents=polish.descents)
     return refined, report
