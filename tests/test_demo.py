@@ -44,9 +44,9 @@ def test_demo_settings_refuse_a_bad_number_of_views(views):
         dataclasses.replace(base, views=views)
 
 
-def test_the_demo_sees_panda_and_ur5e_robotiq_from_two_cameras():
-    assert demo.default_settings(robot="ur5e_robotiq").views == 2 and demo.default_settings(robot="panda").views == 2
-    assert all(demo.default_settings(robot=name).views == 1 for name in ("fetch", "ur5e", None))
+def test_the_demo_sees_panda_fetch_and_ur5e_robotiq_from_two_cameras():
+    assert all(demo.default_settings(robot=name).views == 2 for name in ("panda", "fetch", "ur5e_robotiq"))
+    assert all(demo.default_settings(robot=name).views == 1 for name in ("ur5e", None))
 
 
 def test_a_two_view_demo_problem_renders_one_goal_image_per_camera():

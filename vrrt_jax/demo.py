@@ -66,14 +66,15 @@ class DemoSettings:
 
 
 # Robots whose demo goal is seen by two cameras, chosen on tuning seeds against one (BENCHMARKS.md,
-# section 17): Panda 10/10 against 9/10 (seeds 40-49) and ur5e_robotiq 10/10 against 7/10 (20-29).
+# sections 17 and 18): Panda 10/10 against 9/10 (seeds 40-49) and ur5e_robotiq 10/10 against 7/10 (20-29).
 # The Robotiq 2F-85 needs it most: from the default camera its roll is mirror-symmetric about a
 # wrist-3 angle near the start's (MuJoCo's images of w3 = +a and -a differ by about 1e-5, mean
 # squared at 192², where the turned camera sees 2-4e-4), and in some goals that camera does not see
-# the roll at all. Fetch gains too (18/20 against 15/20, seeds 40-59) but keeps one camera: its
-# two-camera demo takes 69 s warm and 165 s cold, beyond the CPU demo's 60 s and 120 s. The bare
-# UR5e, not tried, keeps one, as does any other robot. ``vrrt demo --views N`` chooses.
-DEMO_VIEWS = {"panda": 2, "ur5e_robotiq": 2}
+# the roll at all. Fetch gains too: 18/20 against 15/20 on seeds 40-59, and 4/5 against 3/5 on the
+# seeds of 60-79 run both ways on the device machine's CPU (section 18); its two-camera demo, 69 s
+# warm and 165 s cold before the polish compiled once and in the background, now takes 53 s and 111 s.
+# The bare UR5e, not tried, keeps one, as does any other robot. ``vrrt demo --views N`` chooses.
+DEMO_VIEWS = {"panda": 2, "fetch": 2, "ur5e_robotiq": 2}
 
 
 def default_settings(size: int | None = None, robot: str | None = None) -> DemoSettings:
