@@ -162,7 +162,8 @@ class Planner:
         rule ended early (see ``plan``); 0, the default, is the paper's single tree.
 
     The programs (search start, search chunk, path, path check, polish) are
-    compiled on first use (``compile``, or the first ``plan``).
+    compiled on first use (``compile``, or the first ``plan``); the polish's
+    on a background thread while the search runs.
     """
 
     def __init__(self, robot: Robot, gaussians=None, *, size: int = 480, cameras: Camera | Sequence[Camera] | None = None,

@@ -14,8 +14,11 @@ image at full size (limits enforced by projection) and keeps the
 lowest-loss iterate. Adam cannot turn a joint out of a pose that only looks
 alike (a wrist rolled by a large angle: the demos' most common failure), so
 a coordinate sweep (``sweep_joints``) first tries ``sweep_points`` values
-across each joint's range, and Adam runs from the swept pose as well; that
-one wins only by a clear margin. The result is
+across each joint's range, and Adam runs from the swept pose as well if the
+sweep left the node's basin (moved a joint more than ``sweep_min_move``); that
+one wins only by a clear margin. The candidates and the sweep are scored in
+one scan through one batched render, and both descents in one loop, so the
+compiled program holds the render once of each kind. The result is
 accepted only if it lowers the full-size loss and the straight segment from
 the best node to it is collision-free, so the path stays valid: the refined
 configuration becomes the path's last point.
