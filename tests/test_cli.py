@@ -183,3 +183,25 @@ def test_render_supersampled_is_the_renderers(tmp_path):
     with MujocoRenderer(robot, width=40, height=40, supersample=3) as r:
         frame = r.render(robot.q_start, robot.camera(40), depth=False)
     np.testing.assert_allclose(iio.imread(out)[..., :3] / 255.0, frame.rgb, atol=0.5 / 255 + 1e-6)
+
+
+def test_an_interrupt_exits_at_once_with_status_130():
+    """Ctrl-C does not wait for threads still compiling (the polish compiles in the background)."""
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import sys, threading, time\n"
+        "from vrrt_jax import cli\n"
+        "threading.Thread(target=time.sleep, args=(120,)).start()  # a compile that would hold the exit\n"
+        "def interrupted(args):\n"
+        "    raise KeyboardInterrupt\n"
+        "cli.cmd_demo = interrupted\n"
+        "sys.exit(cli.main(['--compile-cache', 'off', 'demo']))\n"
+    )
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=100)
+    assert done.returncode == 130, done.stderr
+    assert "vrrt: interrupted" in done.stderr
+    assert time.perf_counter() - t0 < 60  # the sleeping thread would hold it 120 s

@@ -575,8 +575,13 @@ def main(argv=None) -> int:
         print(f"vrrt: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        # Exit now: a polish still compiling on a background thread (``Planner.compile``) would hold
+        # the interpreter's exit until XLA finishes, up to half a minute on a CPU. Outputs are written
+        # atomically, so nothing half-written is left.
         print("vrrt: interrupted", file=sys.stderr)
-        return 130
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
 
 
 if __name__ == "__main__":
