@@ -519,8 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=None, help="image size (default: 96 on CPU, 480 on GPU)")
     s.add_argument("--model", help="Gaussian checkpoint (.npz) to plan with; default: the shipped one")
+    per_robot = ", ".join(f"{n} for {name}" for name, n in demo.DEMO_VIEWS.items())
     s.add_argument("--views", type=int, help="goal cameras: the default one, then turned 90 degrees at a time "
-                   "(default: the robot's in vrrt_jax.demo.DEMO_VIEWS: 2 for panda, fetch and ur5e_robotiq, 1 for ur5e)")
+                   f"(default: {per_robot}, 1 for the others; vrrt_jax.demo.DEMO_VIEWS)")
     s.add_argument("--out", default="vrrt_demo", help="output folder")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--json", action="store_true")
