@@ -58,3 +58,24 @@ def test_descend_reports_the_start_when_no_loss_is_finite():
     run = descent.descend(value_and_grad, descent.adam(0.1), q0, -jnp.ones(2), jnp.ones(2), 5)
     np.testing.assert_array_equal(np.asarray(run.best_q), np.asarray(q0))
     assert np.isnan(float(run.best_loss)) and np.isnan(float(run.loss0))
+
+
+def test_an_early_stop_ends_where_the_stall_rule_replayed_on_the_full_descent_fires():
+    # A bowl whose loss flattens: the relative rule (``stopping.replay``) fires long before the last step.
+    from vrrt_jax.planning.stopping import replay
+
+    def value_and_grad(q):
+        return jax.value_and_grad(lambda x: 1.0 + jnp.sum(jnp.square(x - 0.3)))(q)
+
+    q0, lower, upper = jnp.asarray([-0.5, 0.8], jnp.float32), -jnp.ones(2), jnp.ones(2)
+    run = jax.jit(lambda q, tol: descent.descend(value_and_grad, descent.adam(0.05), q, lower, upper, 200, tol, 10))
+    full, early = run(q0, -1.0), run(q0, 1e-3)
+    assert int(full.evaluations) == 201 and np.all(np.isfinite(np.asarray(full.losses)))
+    stop = replay(np.minimum.accumulate(np.asarray(full.losses, np.float64)), 1e-3, 10)
+    assert stop is not None and stop < 100
+    assert int(early.evaluations) == stop + 1
+    np.testing.assert_array_equal(np.asarray(early.losses)[:stop + 1], np.asarray(full.losses)[:stop + 1])
+    assert np.all(np.isnan(np.asarray(early.losses)[stop + 1:]))
+    best = int(np.argmin(np.asarray(full.losses)[:stop + 1]))
+    assert float(early.best_loss) == float(full.losses[best]) and float(early.loss) == float(full.losses[stop])
+    assert float(early.best_loss) >= float(full.best_loss)

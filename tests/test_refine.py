@@ -12,7 +12,8 @@ import pytest
 from planning_fixtures import CSpaceBalls
 from vrrt_jax.camera import project, scale_camera
 from vrrt_jax.planning.objectives import ConfigurationGoal
-from vrrt_jax.planning.refine import RefineConfig, polish_best, refine_goal, sweep_joints, sweep_values
+from vrrt_jax.planning.refine import (RefineConfig, nearest_look_alike, polish_best, refine_goal, sweep_joints,
+                                     sweep_values)
 from vrrt_jax.planning.tree import init_tree
 from vrrt_jax.render.objective import downsample
 from vrrt_jax.robots import get_robot
@@ -268,7 +269,7 @@ def test_the_swept_pose_must_beat_the_plain_polish_by_the_margin(floor, swept_wi
 def test_refine_config_rejects_nonsense():
     for bad in (dict(steps=0), dict(learning_rate=0.0), dict(edge_resolution=-1.0), dict(candidates=0),
                 dict(sweep_points=1), dict(sweep_points=-2), dict(sweep_passes=0), dict(sweep_margin=1.0),
-                dict(sweep_margin=-0.1)):
+                dict(sweep_margin=-0.1), dict(patience=0), dict(stop_tolerance=float("nan"))):
         with pytest.raises(ValueError):
             RefineConfig(**bad)
 
@@ -403,3 +404,117 @@ def test_a_sweep_that_only_nudges_the_pose_is_not_polished_again():
     np.testing.assert_allclose(both.q, plain.q, atol=5e-3)
     with pytest.raises(ValueError):
         RefineConfig(sweep_min_move=-0.1)
+
+
+def test_nearest_look_alike_turns_only_declared_joints_by_whole_turns_toward_the_start():
+    lower = jnp.asarray([-1.0, -2 * np.pi, -2 * np.pi, -2.0])
+    upper = jnp.asarray([1.0, 2 * np.pi, 2 * np.pi, 2.0])
+    periods = jnp.asarray([0.0, np.pi, np.pi, np.pi])
+    start = jnp.asarray([0.0, 0.3, -6.0, 1.9])
+    q = jnp.asarray([0.9, 0.3 + 2 * np.pi + 0.2, -6.0 + np.pi - 0.1, 1.9 - np.pi + 0.05])
+    out = np.asarray(nearest_look_alike(q, start, periods, lower, upper))
+    assert out[0] == np.float32(0.9)  # no look-alike turn
+    np.testing.assert_allclose(out[1], 0.5, atol=1e-5)  # two half turns down
+    # Nearest the start is -6 - 0.1, which the limits of -2 pi still allow.
+    np.testing.assert_allclose(out[2], -6.1, atol=1e-5)
+    # Nearest the start would be 1.95, but turned by pi it leaves nothing inside [-2, 2] nearer: 1.95 is
+    # inside, so it is taken; a joint that is nearest already keeps every bit.
+    np.testing.assert_allclose(out[3], 1.95, atol=1e-5)
+    again = np.asarray(nearest_look_alike(jnp.asarray(out), start, periods, lower, upper))
+    np.testing.assert_array_equal(again, out)
+    # A turn that would leave the limits is not taken.
+    blocked = np.asarray(nearest_look_alike(jnp.asarray([0.0, 0.0, 0.0, -1.0]), jnp.asarray([0.0, 0.0, 0.0, 1.9]),
+                                            periods, lower, jnp.asarray([1.0, 2 * np.pi, 2 * np.pi, 1.95])))
+    assert blocked[3] == np.float32(-1.0)
+
+
+def test_a_joint_with_a_look_alike_turn_is_swept_over_one_turn_of_it():
+    lower, upper = jnp.asarray([-1.0, -2 * np.pi]), jnp.asarray([1.0, 2 * np.pi])
+    q = jnp.asarray([0.2, 5.0])
+    values = np.asarray(sweep_values(lower, upper, q, 8, jnp.asarray([0.0, np.pi])))
+    np.testing.assert_allclose(values[0], np.linspace(-1.0, 1.0, 8), atol=1e-6)  # a period it cannot span: the range
+    around = 5.0 + (np.arange(8) / 8 - 0.5) * np.pi
+    np.testing.assert_allclose(values[1], np.where(around > 2 * np.pi, around - np.pi, around), atol=1e-5)
+    # Without the turn, the one-turn rule of a joint wider than a turn.
+    np.testing.assert_allclose(np.asarray(sweep_values(lower, upper, q, 8, jnp.zeros(2)))[1],
+                               np.asarray(sweep_values(lower, upper, q, 8))[1])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class HalfTurnGoal:
+    """A two-finger gripper's roll in joint 3: the same loss at ``goal[3] + k pi``; joints 0-2 quadratic."""
+
+    goal: jax.Array
+
+    def value(self, q):
+        e = q - self.goal
+        return jnp.sum(jnp.square(e[:3])) + 0.25 * (1.0 - jnp.cos(2.0 * e[3])) + 0.01
+
+    def value_and_grad(self, q):
+        return jax.value_and_grad(self.value)(q)
+
+
+def _half_turn_tree(node_q):
+    """A tree of the start (the origin) and one node at ``node_q``."""
+    q = np.zeros((4, D), np.float32)
+    q[1] = node_q
+    tree = init_tree(4, jnp.zeros(D, jnp.float32), 1.0, jnp.zeros(D, jnp.float32), ())
+    return tree._replace(q=jnp.asarray(q), loss=jnp.asarray([1.0, 0.1, 5.0, 5.0], jnp.float32),
+                         parent=jnp.asarray([-1, 0, -1, -1], jnp.int32), count=jnp.asarray(2, jnp.int32))
+
+
+@pytest.mark.parametrize("sweep_points", [0, 17])
+def test_the_polish_takes_the_look_alike_nearest_the_start(sweep_points):
+    """The node sits half a turn from the goal in a joint whose image repeats every half turn: with the
+    turn declared, the polish starts from the node turned back (nearest the start) and ends at the goal,
+    in one descent; without it, at the far look-alike; a ball on the turned segment keeps the node."""
+    goal = jnp.asarray([0.3, -0.2, 0.1, 0.4], jnp.float32)
+    node_q = goal + jnp.asarray([0.04, -0.03, 0.02, np.pi + 0.05], jnp.float32)
+    lower, upper = jnp.asarray([-1.0, -1.0, -1.0, -2 * np.pi]), jnp.asarray([1.0, 1.0, 1.0, 2 * np.pi])
+    space = CSpaceBalls(jnp.full((1, D), 10.0), jnp.asarray([0.1]), lower, upper)
+    periods = jnp.asarray([0.0, 0.0, 0.0, np.pi], jnp.float32)
+    config = RefineConfig(steps=100, learning_rate=5e-3, sweep_points=sweep_points)
+    run = jax.jit(polish_best, static_argnums=0)
+    tree = _half_turn_tree(node_q)
+    node, _, near = run(config, HalfTurnGoal(goal), space, tree, periods)
+    assert int(node) == 1 and bool(near.turned) and bool(near.accepted) and int(near.descents) == 1
+    np.testing.assert_allclose(near.q, goal, atol=0.02)
+    assert float(near.moved) == pytest.approx(np.pi, abs=0.1)  # from the node, the path's last point
+    _, _, far = run(config, HalfTurnGoal(goal), space, tree, None)
+    assert not bool(far.turned)
+    np.testing.assert_allclose(far.q, goal + jnp.asarray([0, 0, 0, np.pi]), atol=0.02)
+    blocked = CSpaceBalls(jnp.asarray([[0.3, -0.2, 0.1, 0.4 + np.pi / 2]]), jnp.asarray([0.2]), lower, upper)
+    _, _, kept = run(config, HalfTurnGoal(goal), blocked, tree, periods)
+    assert bool(kept.turned) and not bool(kept.accepted)
+    np.testing.assert_array_equal(kept.q, node_q)
+
+
+@pytest.mark.slow  # compiles a planner with its polish
+def test_planner_polishes_from_the_look_alike_nearest_the_start_of_a_robot_that_declares_one():
+    """The Planner hands its robot's look-alike turns to the polish: a tree turned half a turn in wrist 3
+    (the round flange of the bare UR5e looks the same; declared here) is polished from its turn back."""
+    from visual_fixtures import SIZE, tiny_planner
+    from vrrt_jax.api import Planner
+    from vrrt_jax.kinematics import make_kinematics
+    from vrrt_jax.render.gaussians import render_q
+
+    robot, rg, small = tiny_planner()
+    config = RefineConfig(steps=10, learning_rate=3e-3, sweep_points=0)
+    q_goal = np.clip(robot.q_start + np.array([0.15, -0.1, 0.12, 0.0, 0.0, 0.0]), robot.lower, robot.upper)
+    goal = np.asarray(render_q(rg, make_kinematics(robot), jnp.asarray(q_goal, jnp.float32), robot.camera(2 * SIZE),
+                               jnp.ones(3), small.raster).rgb)
+    wrist = robot.joint_names.index("wrist_3_joint")
+    turned_robot = dataclasses.replace(robot, look_alike_turns=(("wrist_3_joint", np.pi),))
+    planner = Planner(turned_robot, rg, size=SIZE, config=small.config, params=small.params, checker=small.checker,
+                      refine_size=2 * SIZE, refine=config)
+    problem, fine = planner._goal_problem(goal, None, None, (1.0, 1.0, 1.0), None, None)
+    result, _, _ = planner.run(problem, seed=0, fine=fine)
+    turn = np.zeros(robot.dof, np.float32)
+    turn[wrist] = np.pi
+    tree = result.tree._replace(q=result.tree.q.at[1:].add(turn))  # every node but the root (the start)
+    report, refined, _ = planner.refine_result(result._replace(tree=tree), fine, problem)
+    assert report["turned"] and report["accepted"] and report["evaluations"] >= 1 and report["descents"] == 1
+    final = np.asarray(refined.final_q)
+    assert abs(final[wrist] - robot.q_start[wrist]) < 0.6  # not the tree's pi away
+    assert report["moved"] > 2.5  # from the turned node, the path's last point before the polish

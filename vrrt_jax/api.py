@@ -72,8 +72,8 @@ def _conclude_and_finish(config: PlannerConfig, params: PlannerParams, state: Se
     return finish(config, params, conclude_search(config, params, state), validity)
 
 
-def _refine_plan(config: PlannerConfig, refine: RefineConfig, params, result, objective, validity, key):
-    return refine_plan(config, params, refine, result, objective, validity, key)
+def _refine_plan(config: PlannerConfig, refine: RefineConfig, params, result, objective, validity, key, periods):
+    return refine_plan(config, params, refine, result, objective, validity, key, periods)
 
 
 # The programs a plan runs, in order (a polish adds "refine"); the static arguments come first.
@@ -101,8 +101,10 @@ class PlanOutput:
       ``search_best_loss``), whether the polish at the
       goal's size was accepted, the full-size loss before and after, the
       largest joint change (rad), the sweep's largest joint move
-      (``swept_move``, rad) and the Adam runs (``descents``: 2 when the
-      swept pose was polished too), its seconds (a re-extracted path's
+      (``swept_move``, rad), the Adam runs (``descents``: 2 when the
+      swept pose was polished too) and their loss evaluations
+      (``evaluations``), whether it started from the node's look-alike
+      turn nearest the start (``turned``; ``Robot.look_alike_turns``), its seconds (a re-extracted path's
       compilation included when ``node`` differs); its pose is then the
       path's last point and ``final_q``.
     result: the full ``PlanResult`` (tree and history, on the host).
@@ -205,6 +207,9 @@ class Planner:
             self.refine_factor = int(factor)
             self.refine_cameras = [scale_camera(c, self.refine_factor) for c in self.cameras]
             self.refine = refine
+            # The polish starts from the look-alike of the best node nearest the start (``refine_plan``).
+            self.look_alike_periods = (jnp.asarray(robot.look_alike_periods, jnp.float32)
+                                       if robot.look_alike_turns else None)
 
     # ------------------------------------------------------------- checks
     def check_start(self, q_start, scene: Scene | None) -> np.ndarray:
@@ -350,7 +355,7 @@ class Planner:
             # The polish runs after the search: it is traced and compiled on a background thread while the
             # search runs (on the CPU the search keeps about one of two cores busy), and ``refine_result``
             # waits for it.
-            args = (params, out, fine, problem.validity, key)
+            args = (params, out, fine, problem.validity, key, self.look_alike_periods)
             k = self._program_key("refine", args)
             if k not in self._programs and k not in self._pending:
                 if self._background is None:
@@ -452,16 +457,18 @@ class Planner:
         params = (self.params if params is None else params).as_arrays()
         key = jax.random.fold_in(_attempt_key(seed, attempt), 2)
         t0 = time.perf_counter()
-        _, refine, _, new = self._program("refine", (params, result, fine, problem.validity, key))
+        args = (params, result, fine, problem.validity, key, self.look_alike_periods)
+        _, refine, _, new = self._program("refine", args)
         compile_s = time.perf_counter() - t0 if new else 0.0  # (``plan`` compiles it with the plan's programs)
         t0 = time.perf_counter()
-        result, ref = jax.block_until_ready(refine(params, result, fine, problem.validity, key))
+        result, ref = jax.block_until_ready(refine(*args))
         seconds = time.perf_counter() - t0
         ref = jax.device_get(ref)
         report = dict(accepted=bool(ref.accepted), size=self.refine_cameras[0].height, node=int(ref.node),
                       search_best_node=int(ref.search_best_node), search_best_loss=float(ref.search_best_loss),
                       loss_before=float(ref.loss_before), loss=float(ref.loss), moved=float(ref.moved),
-                      swept_move=float(ref.swept_move), descents=int(ref.descents), seconds=seconds)
+                      swept_move=float(ref.swept_move), descents=int(ref.descents),
+                      evaluations=int(ref.evaluations), turned=bool(ref.turned), seconds=seconds)
         return report, result, compile_s
 
     def output(self, result: PlanResult, problem: Problem, seconds: float, compile_s: float, true_goal=None,

@@ -7,8 +7,9 @@ of the gradient at q, then the projection onto the joint limits.
   traced, so a sweep over them reuses one compilation);
 * ``projected_step`` is one step; ``baselines.gradient_descent`` runs it in a
   ``lax.while_loop`` with the stop rule and records the iterates;
-* ``descend`` runs a fixed number of steps in a ``lax.scan`` and keeps the
-  lowest-loss iterate (``refine.refine_goal``, ``bench.gradient``).
+* ``descend`` runs up to a number of steps in a ``lax.while_loop``, ends
+  early once the loss has stalled if asked to, and keeps the lowest-loss
+  iterate (``refine.refine_goal``, ``bench.gradient``).
 
 All pure and jit-able.
 """
@@ -20,6 +21,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
+
+from vrrt_jax.planning import stopping
 
 
 def adam(learning_rate, beta1=0.9, beta2=0.999, eps=1e-8) -> optax.GradientTransformation:
@@ -38,9 +41,10 @@ class Descent(NamedTuple):
     """What ``descend`` returns (q's [d], losses []).
 
     q, loss: the last iterate and its loss; loss0: the loss at the start;
-    best_q, best_loss: the lowest-loss iterate of all ``steps + 1`` (the start
+    best_q, best_loss: the lowest-loss iterate of those evaluated (the start
     and the last included; the earliest on ties); losses: [steps + 1] the loss
-    of every iterate.
+    of every iterate evaluated, NaN after the last (an early stop); evaluations:
+    [] int32, the iterates evaluated (``steps + 1`` without an early stop).
     """
 
     q: jax.Array
@@ -49,32 +53,47 @@ class Descent(NamedTuple):
     best_q: jax.Array
     best_loss: jax.Array
     losses: jax.Array
+    evaluations: jax.Array
 
 
 def descend(value_and_grad: Callable, opt: optax.GradientTransformation, q0: jax.Array, lower: jax.Array,
-            upper: jax.Array, steps: int) -> Descent:
-    """``steps`` (static) projected steps from ``q0`` [d] on a loss.
+            upper: jax.Array, steps: int, stop_tolerance=-1.0, patience=1) -> Descent:
+    """Up to ``steps`` (static) projected steps from ``q0`` [d] on a loss.
 
     The loss of every iterate, the start and the last included, comes from the
-    one ``value_and_grad`` in the scan's body (the last trip's step is not
+    one ``value_and_grad`` in the loop's body (the last trip's step is not
     taken), so the loss is traced and compiled once: a render's forward and
     backward are most of the program.
+
+    With ``stop_tolerance`` >= 0 the descent ends early, after the iterate at
+    which the best loss has improved by less than the fraction
+    ``stop_tolerance`` over ``patience`` iterates (``stopping``'s relative
+    rule, which ``stopping.replay`` replays on a recorded curve); negative: all
+    ``steps`` steps. Both may be traced.
 
     Args:
       value_and_grad: q -> (loss [], gradient [d]).
       opt: the transformation (``adam``).
       lower, upper: [d] joint limits.
     """
-    def step(carry, _):
-        q, state, best_q, best_loss, _ = carry
+    def running(carry):
+        i, stall = carry[0], carry[5]
+        return (i <= steps) & (stall.count < patience)
+
+    def body(carry):
+        i, q, state, best_q, best_loss, stall, losses, _, _ = carry
         loss, grad = value_and_grad(q)
         better = loss < best_loss
         best_q = jnp.where(better, q, best_q)
         best_loss = jnp.where(better, loss, best_loss)
+        stall = stopping.update(stall, jnp.where(jnp.isfinite(best_loss), best_loss, jnp.inf), stop_tolerance, True)
         q_next, state = projected_step(opt, grad, state, q, lower, upper)
-        return (q_next, state, best_q, best_loss, q), loss
+        return i + 1, q_next, state, best_q, best_loss, stall, losses.at[i].set(loss), q, loss
 
-    init = (q0, opt.init(q0), q0, jnp.asarray(jnp.inf, jnp.result_type(float)), q0)
-    (_, _, best_q, best_loss, q), losses = jax.lax.scan(step, init, None, length=steps + 1)
+    inf = jnp.asarray(jnp.inf, jnp.result_type(float))
+    init = (jnp.zeros((), jnp.int32), q0, opt.init(q0), q0, inf, stopping.init(),
+            jnp.full((steps + 1,), jnp.nan, inf.dtype), q0, inf)
+    i, _, _, best_q, best_loss, _, losses, q, loss = jax.lax.while_loop(running, body, init)
     best_loss = jnp.where(best_loss == jnp.inf, losses[0], best_loss)  # no finite loss: the start's, as it was
-    return Descent(q=q, loss=losses[-1], loss0=losses[0], best_q=best_q, best_loss=best_loss, losses=losses)
+    return Descent(q=q, loss=loss, loss0=losses[0], best_q=best_q, best_loss=best_loss, losses=losses,
+                   evaluations=i)
