@@ -56,8 +56,9 @@ class RobotContext:
         fine = {k: visual_goal(gaussians, make_kinematics(robot), robot.camera(k * size),
                                np.ones((k * size, k * size, 3), np.float32), raster=planning_raster(k * size, **raster))
                 for k in (2,)}
+        periods = jnp.asarray(robot.look_alike_periods, jnp.float32) if robot.look_alike_turns else None
         self.shared = Shared(objective, validity, fine, jnp.asarray(robot.q_start, jnp.float32),
-                             jnp.asarray(robot.lower, jnp.float32), jnp.asarray(robot.upper, jnp.float32))
+                             jnp.asarray(robot.lower, jnp.float32), jnp.asarray(robot.upper, jnp.float32), periods)
         self.shared_on_devices = executor.replicate(self.shared)
         self._scenes: dict[str | None, Any] = {}
         self._mj: dict[str | None, Any] = {}

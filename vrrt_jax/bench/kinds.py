@@ -77,6 +77,7 @@ class Shared(NamedTuple):
     q_start: Any
     lower: Any
     upper: Any
+    look_alike_periods: Any = None  # [d] the robot's look-alike turns for the polish (``refine_plan``); None: none
 
 
 # step(problem, key, shared, item, params) -> Out, for one problem.
@@ -139,7 +140,8 @@ def _build_vrrt(method: "Method") -> Step:
         ref = None
         if refine is not None:  # our extension: the polish on the larger goal image
             fine = dataclasses.replace(shared.fine[method.refine_factor], goal_rgb=item.goal_fine)
-            r, ref = refine_plan(config, params["vrrt"], refine, r, fine, problem.validity, jax.random.fold_in(key, 2))
+            r, ref = refine_plan(config, params["vrrt"], refine, r, fine, problem.validity, jax.random.fold_in(key, 2),
+                                 shared.look_alike_periods)
         return Out(r.final_q, r.path, r.path_points, r.path_length, r.final_loss, r.iterations, r.stop_reason,
                    r.tree.count, jnp.asarray(False), _zeros(problem), *trace, ref)
 
