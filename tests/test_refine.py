@@ -417,9 +417,9 @@ def test_nearest_look_alike_turns_only_declared_joints_by_whole_turns_toward_the
     np.testing.assert_allclose(out[1], 0.5, atol=1e-5)  # two half turns down
     # Nearest the start is -6 - 0.1, which the limits of -2 pi still allow.
     np.testing.assert_allclose(out[2], -6.1, atol=1e-5)
-    # Nearest the start would be 1.95, but turned by pi it leaves nothing inside [-2, 2] nearer: 1.95 is
-    # inside, so it is taken; a joint that is nearest already keeps every bit.
+    # Limits of +-2 leave one twin of -1.19 besides itself: 1.95, nearer the start's 1.9.
     np.testing.assert_allclose(out[3], 1.95, atol=1e-5)
+    # Turning again changes nothing, to the last bit.
     again = np.asarray(nearest_look_alike(jnp.asarray(out), start, periods, lower, upper))
     np.testing.assert_array_equal(again, out)
     # A turn that would leave the limits is not taken.
