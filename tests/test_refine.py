@@ -205,13 +205,20 @@ def test_sweep_joints_is_a_coordinate_sweep_over_each_joints_range():
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class TurnGoal:
-    """A joint 3 seen through a whole turn: the same loss at ``goal[3] + 2 pi k``; joints 0-2 quadratic."""
+    """A joint 3 whose image repeats every ``period`` (a whole turn; a two-finger gripper's half turn): the
+    same loss at ``goal[3] + k period``, joints 0-2 quadratic, ``floor`` added."""
 
     goal: jax.Array
+    period: float = 2 * np.pi
+    floor: float = 0.0
 
     def value(self, q):
         e = q - self.goal
-        return jnp.sum(jnp.square(e[:3])) + (1.0 - jnp.cos(e[3]))
+        scale = self.period / (2 * np.pi)
+        return jnp.sum(jnp.square(e[:3])) + scale**2 * (1.0 - jnp.cos(e[3] / scale)) + self.floor
+
+    def value_and_grad(self, q):
+        return jax.value_and_grad(self.value)(q)
 
 
 def test_a_joint_of_more_than_a_turn_is_swept_over_one_turn_around_its_pose():
@@ -440,21 +447,6 @@ def test_a_joint_with_a_look_alike_turn_is_swept_over_one_turn_of_it():
                                np.asarray(sweep_values(lower, upper, q, 8))[1])
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class HalfTurnGoal:
-    """A two-finger gripper's roll in joint 3: the same loss at ``goal[3] + k pi``; joints 0-2 quadratic."""
-
-    goal: jax.Array
-
-    def value(self, q):
-        e = q - self.goal
-        return jnp.sum(jnp.square(e[:3])) + 0.25 * (1.0 - jnp.cos(2.0 * e[3])) + 0.01
-
-    def value_and_grad(self, q):
-        return jax.value_and_grad(self.value)(q)
-
-
 def _half_turn_tree(node_q):
     """A tree of the start (the origin) and one node at ``node_q``."""
     q = np.zeros((4, D), np.float32)
@@ -477,15 +469,15 @@ def test_the_polish_takes_the_look_alike_nearest_the_start(sweep_points):
     config = RefineConfig(steps=100, learning_rate=5e-3, sweep_points=sweep_points)
     run = jax.jit(polish_best, static_argnums=0)
     tree = _half_turn_tree(node_q)
-    node, _, near = run(config, HalfTurnGoal(goal), space, tree, periods)
+    node, _, near = run(config, TurnGoal(goal, np.pi, 0.01), space, tree, periods)
     assert int(node) == 1 and bool(near.turned) and bool(near.accepted) and int(near.descents) == 1
     np.testing.assert_allclose(near.q, goal, atol=0.02)
     assert float(near.moved) == pytest.approx(np.pi, abs=0.1)  # from the node, the path's last point
-    _, _, far = run(config, HalfTurnGoal(goal), space, tree, None)
+    _, _, far = run(config, TurnGoal(goal, np.pi, 0.01), space, tree, None)
     assert not bool(far.turned)
     np.testing.assert_allclose(far.q, goal + jnp.asarray([0, 0, 0, np.pi]), atol=0.02)
     blocked = CSpaceBalls(jnp.asarray([[0.3, -0.2, 0.1, 0.4 + np.pi / 2]]), jnp.asarray([0.2]), lower, upper)
-    _, _, kept = run(config, HalfTurnGoal(goal), blocked, tree, periods)
+    _, _, kept = run(config, TurnGoal(goal, np.pi, 0.01), blocked, tree, periods)
     assert bool(kept.turned) and not bool(kept.accepted)
     np.testing.assert_array_equal(kept.q, node_q)
 
