@@ -18,6 +18,7 @@ and ``.md`` after every seed. Choose on tuning seeds (20 and up; the README repo
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 
 import jax
@@ -31,11 +32,16 @@ from vrrt_jax.planning import descent, refine
 from vrrt_jax.planning.stopping import replay
 
 TOLERANCES = (1e-4, 3e-4, 1e-3, 3e-3)
+_rescore_and_sweep = jax.jit(refine._rescore_and_sweep, static_argnums=(5, 6))  # one compile for every seed
 PATIENCES = (10, 20, 30, 50)
 
 
-def recorded_descent(objective, opt, q0, lower, upper, steps: int):
-    """``descent.descend``'s iterates without its best-so-far bookkeeping: (losses [steps + 1], q's [steps + 1, d])."""
+@functools.partial(jax.jit, static_argnums=5)
+def recorded_descent(objective, q0, lower, upper, learning_rate, steps: int):
+    """``descent.descend``'s iterates at ``learning_rate`` without its best-so-far bookkeeping or stop rule:
+    (losses [steps + 1], q's [steps + 1, d])."""
+    opt = descent.adam(learning_rate)
+
     def step(carry, _):
         q, state = carry
         loss, grad = objective.value_and_grad(q)
@@ -46,37 +52,25 @@ def recorded_descent(objective, opt, q0, lower, upper, steps: int):
     return losses, qs
 
 
-_JITTED = {}
-
-
-def _jit(fn, static_argnums=(), key=None):
-    """One jitted function per ``key`` (default ``fn``) for the whole run: each seed reuses its compilation."""
-    key = fn if key is None else key
-    if key not in _JITTED:
-        _JITTED[key] = jax.jit(fn, static_argnums=static_argnums)
-    return _JITTED[key]
-
-
 def polish_curves(planner, settings, robot, seed: int) -> list[dict]:
     """The descents of seed ``seed``'s polish, run in full: one dict per descent."""
     from vrrt_jax.demo import demo_problem
 
-    cfg, opt = settings.refine, descent.adam(settings.refine.learning_rate)
+    cfg = settings.refine
     scene, q_goal, _, goal_rgb = demo_problem(robot, seed, settings, planner.checker)
     problem, fine = planner._goal_problem(goal_rgb, None, scene, (1.0, 1.0, 1.0), None, None)
     result, search_s, _ = planner.run(problem, seed=seed, fine=fine)
     lower, upper = problem.validity.lower, problem.validity.upper
     tree = result.tree
     neg, idx = jax.lax.top_k(-jnp.where(tree.valid, tree.loss, jnp.inf), min(cfg.candidates, tree.capacity))
-    s = _jit(refine._rescore_and_sweep, static_argnums=(5, 6))(
+    s = _rescore_and_sweep(
         fine, lower, upper, tree.q[idx], jnp.isfinite(neg), cfg.sweep_points, cfg.sweep_passes)
     starts = [("plain", s.q0)]
     if float(jnp.max(jnp.abs(s.q - s.q0))) > cfg.sweep_min_move:
         starts.append(("swept", s.q))
-    run = _jit(lambda f, q, lo, hi: recorded_descent(f, opt, q, lo, hi, cfg.steps), key=("descent", cfg))
     out = []
     for name, q0 in starts:
-        losses, qs = jax.device_get(run(fine, q0, lower, upper))
+        losses, qs = jax.device_get(recorded_descent(fine, q0, lower, upper, cfg.learning_rate, cfg.steps))
         errors = np.mean(np.abs(qs - q_goal), axis=1)
         out.append(dict(robot=robot.name, seed=seed, start=name, losses=[float(x) for x in losses],
                         errors=[float(x) for x in errors], search_seconds=search_s))

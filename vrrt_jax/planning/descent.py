@@ -86,7 +86,7 @@ def descend(value_and_grad: Callable, opt: optax.GradientTransformation, q0: jax
         better = loss < best_loss
         best_q = jnp.where(better, q, best_q)
         best_loss = jnp.where(better, loss, best_loss)
-        stall = stopping.update(stall, jnp.where(jnp.isfinite(best_loss), best_loss, jnp.inf), stop_tolerance, True)
+        stall = stopping.update(stall, best_loss, stop_tolerance, True)  # inf until a finite loss (NaN never wins)
         q_next, state = projected_step(opt, grad, state, q, lower, upper)
         return i + 1, q_next, state, best_q, best_loss, stall, losses.at[i].set(loss), q, loss
 

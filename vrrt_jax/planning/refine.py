@@ -179,9 +179,13 @@ def sweep_values(lower: jax.Array, upper: jax.Array, q0: jax.Array, points: int,
     turn = 2.0 * jnp.pi
     repeat = jnp.where((period > 0) & (upper - lower >= period), period,
                        jnp.where(upper - lower > turn + 1e-3, turn, 0.0))
-    around = q0 + (jnp.arange(points) / points - 0.5) * repeat
-    around = jnp.where(around > upper, around - repeat, jnp.where(around < lower, around + repeat, around))
+    around = _into_limits(q0 + (jnp.arange(points) / points - 0.5) * repeat, lower, upper, repeat)
     return jnp.where(repeat > 0, around, spread)
+
+
+def _into_limits(x: jax.Array, lower: jax.Array, upper: jax.Array, period: jax.Array) -> jax.Array:
+    """``x`` moved by one ``period`` toward [lower, upper] where it lies outside (it may still)."""
+    return jnp.where(x > upper, x - period, jnp.where(x < lower, x + period, x))
 
 
 def nearest_look_alike(q: jax.Array, start: jax.Array, periods: jax.Array, lower: jax.Array,
@@ -194,8 +198,7 @@ def nearest_look_alike(q: jax.Array, start: jax.Array, periods: jax.Array, lower
     limits leave no such value, keep ``q``'s.
     """
     safe = jnp.where(periods > 0, periods, 1.0)
-    turned = start + jnp.mod(q - start + 0.5 * safe, safe) - 0.5 * safe
-    turned = jnp.where(turned > upper, turned - safe, jnp.where(turned < lower, turned + safe, turned))
+    turned = _into_limits(start + jnp.mod(q - start + 0.5 * safe, safe) - 0.5 * safe, lower, upper, safe)
     # Only a whole turn moves a joint: one already nearest keeps its value to the last bit.
     return jnp.where((periods > 0) & (turned >= lower) & (turned <= upper) & (jnp.abs(turned - q) > 0.5 * safe),
                      turned, q)
@@ -330,7 +333,7 @@ def _polish(config: RefineConfig, objective, validity, q0: jax.Array, swept: jax
         best_q = jnp.where(wins, other_q, plain.best_q)
         best_loss = jnp.where(wins, other.best_loss, plain.best_loss)
         best_free = jnp.where(wins, other_free, plain_free)
-        evaluations = jnp.sum(jnp.where(jnp.arange(2) < descents, runs.evaluations, 0))
+        evaluations = jnp.sum(runs.evaluations)  # 0 in the slot of a descent not run
     loss0 = plain.loss0
     finite = jnp.all(jnp.isfinite(best_q)) & jnp.isfinite(best_loss)
     accepted = finite & (best_loss < loss0) & best_free
